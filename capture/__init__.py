@@ -1,0 +1,1 @@
+"""dancingbox capture package."""

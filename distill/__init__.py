@@ -1,0 +1,1 @@
+"""dancingbox distill package."""

@@ -1,0 +1,141 @@
+"""Box-conditioned motion denoiser: an MDM-style prior plus a ControlNet box branch (torch).
+
+* :class:`MotionPrior` - a transformer over frames that predicts the clean motion x0 from a
+  noisy window x_t, the diffusion step, an optional text embedding and an optional *history*
+  (already published frames, for streaming: known frames are given with a mask). The step and
+  text form one conditioning token prepended to the frame tokens, as in MDM.
+* :class:`ControlBranch` - a trainable copy of the prior's input projection and blocks; box codes
+  enter through a zero-initialised projection at the input, and each copied block feeds the
+  prior's matching block through a zero-initialised projection (ControlNet). At initialisation
+  the branch changes nothing, so training starts from the prior's behaviour.
+* :class:`BoxMotionModel` - prior + box encoder + branch; the object that is trained, sampled
+  and exported.
+
+Tensors: motion (B, T, D) standardised features (:mod:`models.motion_repr`); t (B,) integer
+steps; history (B, T, D) with hist_mask (B, T) in {0, 1}; text (B, text_dim) with
+text_keep (B,) in {0, 1}; corners (B, T, K, 8, 3) window-frame metres; valid (B, T, K) bool.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from models.box_encoder import BoxEncoder
+from models.layers import Block, sinusoidal_positions, timestep_embedding
+from models.motion_repr import MOTION_DIM
+
+
+@dataclass
+class DenoiserConfig:
+    motion_dim: int = MOTION_DIM  # root + 22 x 6D + 4 contacts
+    d_model: int = 256  # wide enough for 139-D frames; keeps a CPU step ~0.1 s at batch 64
+    n_layers: int = 4  # MDM uses 8; 4 halves the CPU cost and fits 90-minute stages
+    n_heads: int = 4
+    ff_mult: int = 2
+    text_dim: int = 384  # all-MiniLM-L6-v2 sentence embeddings
+    max_frames: int = 120  # 6 s at 20 fps: longest window the positional table covers
+    dropout: float = 0.1
+
+
+class MotionPrior(nn.Module):
+    def __init__(self, cfg: DenoiserConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.d_model
+        self.in_proj = nn.Linear(2 * cfg.motion_dim + 1, d)  # [x_t, history * mask, mask]
+        self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
+        self.text_proj = nn.Linear(cfg.text_dim, d)
+        self.register_buffer("pos", sinusoidal_positions(cfg.max_frames + 1, d), persistent=False)
+        self.blocks = nn.ModuleList(
+            Block(d, cfg.n_heads, cfg.ff_mult, cfg.dropout) for _ in range(cfg.n_layers)
+        )
+        self.ln_out = nn.LayerNorm(d)
+        self.out = nn.Linear(d, cfg.motion_dim)
+
+    def embed(self, x_t: torch.Tensor, t: torch.Tensor, history: torch.Tensor,
+              hist_mask: torch.Tensor, text: torch.Tensor, text_keep: torch.Tensor,
+              in_proj: nn.Linear | None = None) -> torch.Tensor:
+        """Token sequence (B, 1 + T, d): conditioning token, then one token per frame."""
+        m = hist_mask[..., None]
+        frames = (in_proj or self.in_proj)(torch.cat([x_t, history * m, m], dim=-1))
+        cond = self.time_mlp(timestep_embedding(t, self.cfg.d_model))
+        cond = cond + self.text_proj(text) * text_keep[:, None]
+        seq = torch.cat([cond[:, None], frames], dim=1)
+        return seq + self.pos[: seq.shape[1]]
+
+    def forward(self, x_t: torch.Tensor, t: torch.Tensor, history: torch.Tensor,
+                hist_mask: torch.Tensor, text: torch.Tensor, text_keep: torch.Tensor,
+                control: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """Predicted clean motion (B, T, D). control: per-block residuals (B, 1 + T, d)."""
+        h = self.embed(x_t, t, history, hist_mask, text, text_keep)
+        for i, blk in enumerate(self.blocks):
+            h = blk(h)
+            if control is not None:
+                h = h + control[i]
+        return self.out(self.ln_out(h[:, 1:]))
+
+
+def _zero_linear(d_in: int, d_out: int) -> nn.Linear:
+    lin = nn.Linear(d_in, d_out)
+    nn.init.zeros_(lin.weight)
+    nn.init.zeros_(lin.bias)
+    return lin
+
+
+class ControlBranch(nn.Module):
+    """Trainable copy of the prior's layers, fed by box codes through zero projections."""
+
+    def __init__(self, prior: MotionPrior, d_box: int) -> None:
+        super().__init__()
+        d = prior.cfg.d_model
+        self.in_proj = copy.deepcopy(prior.in_proj)
+        self.blocks = copy.deepcopy(prior.blocks)
+        self.box_in = _zero_linear(d_box, d)
+        self.zero_out = nn.ModuleList(_zero_linear(d, d) for _ in prior.blocks)
+
+    def forward(self, prior: MotionPrior, x_t: torch.Tensor, t: torch.Tensor,
+                history: torch.Tensor, hist_mask: torch.Tensor, text: torch.Tensor,
+                text_keep: torch.Tensor, box_codes: torch.Tensor) -> list[torch.Tensor]:
+        """Residuals for each prior block, each (B, 1 + T, d). box_codes (B, T, d_box)."""
+        h = prior.embed(x_t, t, history, hist_mask, text, text_keep, in_proj=self.in_proj)
+        h = h + nn.functional.pad(self.box_in(box_codes), (0, 0, 1, 0))  # no box on cond token
+        out = []
+        for blk, zero in zip(self.blocks, self.zero_out, strict=True):
+            h = blk(h)
+            out.append(zero(h))
+        return out
+
+
+class BoxMotionModel(nn.Module):
+    """The generator: prior + box encoder + control branch. ``forward`` predicts x0."""
+
+    def __init__(self, cfg: DenoiserConfig, d_box: int = 256) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.d_box = d_box
+        self.prior = MotionPrior(cfg)
+        self.box_encoder = BoxEncoder(d_box)
+        self.control = ControlBranch(self.prior, d_box)
+
+    def reset_control_from_prior(self) -> None:
+        """Re-copy the prior into the branch (after the prior is trained), zero projections."""
+        self.control = ControlBranch(self.prior, self.d_box)
+
+    def forward(self, x_t: torch.Tensor, t: torch.Tensor, history: torch.Tensor,
+                hist_mask: torch.Tensor, text: torch.Tensor, text_keep: torch.Tensor,
+                corners: torch.Tensor | None = None, valid: torch.Tensor | None = None,
+                ) -> torch.Tensor:
+        """x0 prediction (B, T, D); without corners the prior alone (box-unconditional)."""
+        control = None
+        if corners is not None and valid is not None:
+            codes = self.box_encoder(corners, valid)
+            control = self.control(self.prior, x_t, t, history, hist_mask, text, text_keep,
+                                   codes)
+        return self.prior(x_t, t, history, hist_mask, text, text_keep, control)
+
+    def config_dict(self) -> dict:
+        return {"denoiser": asdict(self.cfg), "d_box": self.d_box}

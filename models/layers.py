@@ -1,0 +1,64 @@
+"""Transformer building blocks shared by the box encoder and the denoiser (torch).
+
+Hand-written (nanoGPT style) rather than ``nn.TransformerEncoderLayer`` so that the same code
+exports to ONNX without fast-path kernels and reads in one sitting.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+class SelfAttention(nn.Module):
+    def __init__(self, d: int, n_heads: int) -> None:
+        super().__init__()
+        assert d % n_heads == 0, "d must divide into heads"
+        self.n_heads = n_heads
+        self.qkv = nn.Linear(d, 3 * d)
+        self.proj = nn.Linear(d, d)
+
+    def forward(self, x: torch.Tensor, key_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """x (B, N, d); key_mask (B, N) bool, True = attend -> (B, N, d)."""
+        b, n, d = x.shape
+        q, k, v = self.qkv(x).split(d, dim=-1)
+        # (B, N, d) -> (B, heads, N, d/heads)
+        q, k, v = (y.reshape(b, n, self.n_heads, d // self.n_heads).transpose(1, 2)
+                   for y in (q, k, v))
+        att = (q @ k.transpose(-1, -2)) / math.sqrt(d // self.n_heads)  # (B, h, N, N)
+        if key_mask is not None:
+            att = att.masked_fill(~key_mask[:, None, None, :], -1e4)
+        y = att.softmax(dim=-1) @ v  # (B, h, N, d/h)
+        return self.proj(y.transpose(1, 2).reshape(b, n, d))
+
+
+class Block(nn.Module):
+    """Pre-norm transformer block: x + attn(ln(x)), then x + mlp(ln(x))."""
+
+    def __init__(self, d: int, n_heads: int, ff_mult: int = 2, dropout: float = 0.0) -> None:
+        super().__init__()
+        self.ln1 = nn.LayerNorm(d)
+        self.attn = SelfAttention(d, n_heads)
+        self.ln2 = nn.LayerNorm(d)
+        self.mlp = nn.Sequential(nn.Linear(d, ff_mult * d), nn.GELU(), nn.Linear(ff_mult * d, d))
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, key_mask: torch.Tensor | None = None) -> torch.Tensor:
+        x = x + self.drop(self.attn(self.ln1(x), key_mask))
+        return x + self.drop(self.mlp(self.ln2(x)))
+
+
+def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
+    """Sinusoidal embedding of diffusion steps. t (B,) float or int -> (B, dim)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32,
+                                                           device=t.device) / half)
+    args = t.float()[:, None] * freqs[None]
+    return torch.cat([torch.cos(args), torch.sin(args)], dim=-1)
+
+
+def sinusoidal_positions(n: int, dim: int) -> torch.Tensor:
+    """(n, dim) fixed positional encoding over frames."""
+    return timestep_embedding(torch.arange(n), dim)

@@ -1,0 +1,1 @@
+"""dancingbox rt package."""

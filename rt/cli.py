@@ -1,0 +1,104 @@
+"""The ``dancingbox`` command line: one console command with subcommands.
+
+Each leaf command lives in its own module exposing ``add_arguments(parser)`` and
+``run(args) -> int``; modules import heavy dependencies (torch, onnxruntime) inside ``run`` so
+that ``dancingbox --help`` stays fast and torch-free. Commands that a later piece of work will
+add are listed with the issue that brings them and exit with status 2 and that message, so
+scripts can rely on the names today.
+
+Every command that measures something takes ``--json OUT`` and writes snake_case keys with
+units in their names (``p95_ms``, ``mpjpe_m``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Command:
+    """A leaf command: its words, one-line help, and the module that implements it (or the
+    issue that will)."""
+
+    words: tuple[str, ...]
+    help: str
+    module: str | None = None
+    pending_issue: int | None = None
+
+
+COMMANDS: tuple[Command, ...] = (
+    Command(("demo",), "run the live graph on the built-in synthetic scene", pending_issue=7),
+    Command(("live",), "run the live graph on a camera, file, RGB-D, WebRTC or synthetic source",
+            pending_issue=7),
+    Command(("process",), "replay a recording or video offline into boxes, BVH and a preview",
+            pending_issue=7),
+    Command(("data", "build"), "build the training dataset from mocap", pending_issue=3),
+    Command(("data", "show"), "render a clip's skeleton and proxy boxes", pending_issue=3),
+    Command(("train",), "train the box-conditioned diffusion teacher", pending_issue=4),
+    Command(("eval",), "evaluate a generator on the val split", pending_issue=4),
+    Command(("distill",), "consistency-distil the teacher into a few-step student",
+            pending_issue=5),
+    Command(("capture", "calibrate"), "calibrate intrinsics and ground from board photos",
+            pending_issue=6),
+    Command(("capture", "eval"), "capture accuracy on synthetic scenes", pending_issue=6),
+    Command(("capture", "show"), "draw masks, tracks and boxes on a video", pending_issue=6),
+    Command(("bench", "latency"), "end-to-end latency of the live graph", pending_issue=9),
+    Command(("bench", "offline"), "offline throughput on a 10 s clip", pending_issue=9),
+    Command(("bench", "generator"), "generator time and quality per step count", pending_issue=5),
+)
+
+
+def _pending(issue: int, words: tuple[str, ...]):  # noqa: ANN202 - argparse callback
+    def run(_args: argparse.Namespace) -> int:
+        print(f"dancingbox {' '.join(words)}: not available yet - it lands with issue #{issue}.",
+              file=sys.stderr)
+        return 2
+
+    return run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dancingbox",
+        description="Real-time puppetry motion capture: object parts as 3D boxes -> human motion.",
+    )
+    top = parser.add_subparsers(dest="command", metavar="COMMAND")
+    top.required = True
+    groups: dict[str, argparse._SubParsersAction] = {}
+    for cmd in COMMANDS:
+        sub = top
+        if len(cmd.words) == 2:
+            group = cmd.words[0]
+            if group not in groups:
+                gp = top.add_parser(group, help=f"{group} commands")
+                groups[group] = gp.add_subparsers(dest="subcommand", metavar="SUBCOMMAND")
+                groups[group].required = True
+            sub = groups[group]
+        suffix = "" if cmd.module else f" (lands with issue #{cmd.pending_issue})"
+        p = sub.add_parser(cmd.words[-1], help=cmd.help + suffix, description=cmd.help + suffix)
+        if cmd.module:
+            mod = importlib.import_module(cmd.module)
+            mod.add_arguments(p)
+            p.set_defaults(func=mod.run)
+        else:
+            assert cmd.pending_issue is not None
+            p.set_defaults(func=_pending(cmd.pending_issue, cmd.words))
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
