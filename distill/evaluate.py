@@ -1,0 +1,253 @@
+"""``dancingbox eval``: generator quality on the val split with synthesised proxy boxes.
+
+For every val clip, windows of ``--window`` frames (the first windows of each clip, up to
+``--windows-per-clip``) get boxes from fixed groupings at 1, 2, 4 and 6 boxes
+(``whole``, ``upper_lower``, ``banana``, ``puppet``; no augmentation). The generator samples each
+window from noise (no history) with its clip's text, with and without box-joint guidance; a
+baseline with no generative prior places the rest pose at the boxes' centroid. Figures per row
+(:mod:`models.metrics`): box coverage, centre-to-nearest-joint distance, MPJPE against the source
+motion, foot skating (and the ground truth's), jitter (and the ground truth's).
+
+Backends: ``--model DIR`` with ``teacher.pt`` (torch) or ``generator.onnx`` (onnxruntime).
+``--steps`` sets the sampler steps (DDIM for the teacher; 1000 visits every step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from models.diffusion import sample_consistency, sample_ddim
+from models.guidance import GuidanceConfig, guide_motion
+from models.metrics import motion_metrics
+from models.motion_repr import MOTION_DIM, Normalizer, features_to_motion, motion_to_features
+from models.skeleton import CANONICAL, REST_PELVIS_HEIGHT
+
+BOX_SETS = {1: "whole", 2: "upper_lower", 4: "banana", 6: "puppet"}
+KEYS = ("coverage", "center_dist_m", "mpjpe_m", "foot_skate", "foot_skate_gt", "jitter",
+        "jitter_gt")
+
+# (x_t, t, history, hist_mask, text, text_keep, corners, valid) -> x0, all numpy
+Denoiser = Callable[..., np.ndarray]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", default="data_cache/mocap20",
+                   help="dataset folder from `dancingbox data build` (its val split is used)")
+    p.add_argument("--model", default=None,
+                   help="folder with teacher.pt (torch) or generator.onnx (onnxruntime); "
+                        "default: the committed generator")
+    p.add_argument("--backend", choices=["auto", "torch", "onnx"], default="auto",
+                   help="which file of --model to run")
+    p.add_argument("--steps", type=int, default=50, help="sampler steps per window")
+    p.add_argument("--sampler", choices=["ddim", "consistency"], default="ddim",
+                   help="sampling loop (consistency for distilled students)")
+    p.add_argument("--boxes", type=int, nargs="+", default=[1, 2, 4, 6],
+                   choices=sorted(BOX_SETS), help="box counts to evaluate")
+    p.add_argument("--window", type=int, default=40, help="frames per window (20 fps)")
+    p.add_argument("--windows-per-clip", type=int, default=1, help="windows taken per val clip")
+    p.add_argument("--max-windows", type=int, default=96, help="cap on windows in total")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    p.add_argument("--json", default=None, help="write the rows here")
+    p.add_argument("--render", default=None, metavar="PREFIX",
+                   help="also write side-by-side images PREFIX_<clip>.png for a few clips")
+
+
+@dataclass
+class EvalWindows:
+    """Val windows: gt features (N, T, 139) in each window's frame, gt positions (N, T, 22, 3),
+    text embeddings (N, 384), names."""
+
+    features: np.ndarray
+    positions: np.ndarray
+    text: np.ndarray
+    names: list[str]
+
+
+def load_windows(data: str | Path, window: int, per_clip: int, max_windows: int) -> EvalWindows:
+    from distill.dataset import load_dataset
+    from models.skeleton import foot_contacts
+    from models.text_encoder import TextEncoder
+
+    ds = load_dataset(data, "val")
+    enc = TextEncoder.load()
+    feats, poss, texts, names = [], [], [], []
+    for i, meta in enumerate(ds.clips):
+        root, rot = ds.root_translation(i), ds.rotations(i)
+        for w in range(per_clip):
+            s = w * window
+            if s + window > len(root) or len(feats) >= max_windows:
+                break
+            r = root[s:s + window].copy()
+            shift = np.array([r[0, 0], 0.0, r[0, 2]])
+            r -= shift
+            pos = CANONICAL.fk(rot[s:s + window], r)[0]
+            feats.append(motion_to_features(r, rot[s:s + window], foot_contacts(pos, 20.0)))
+            poss.append(pos)
+            texts.append(enc.encode([meta.get("text", "")])[0])
+            names.append(f"{meta['name']}@{s}")
+    if not feats:
+        raise ValueError(f"{data}: no val clip is {window} frames long")
+    return EvalWindows(np.stack(feats), np.stack(poss), np.stack(texts), names)
+
+
+def torch_denoiser(model_dir: Path) -> Denoiser:
+    import torch
+
+    from distill.export import load_teacher
+
+    model = load_teacher(model_dir)
+
+    def run(*arrays: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return model(*(torch.from_numpy(np.ascontiguousarray(a)) for a in arrays)).numpy()
+
+    return run
+
+
+def onnx_denoiser(path: Path) -> Denoiser:
+    from models.inference import OnnxDenoiser
+
+    return OnnxDenoiser(path, threads=2)
+
+
+def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.ndarray,
+             text: np.ndarray, steps: int, sampler: str, guidance: bool,
+             rng: np.random.Generator) -> np.ndarray:
+    """Sample windows from noise. corners (N, T, K, 8, 3), valid (N, T, K), text (N, 384) ->
+    positions (N, T, 22, 3)."""
+    n, t = corners.shape[:2]
+    hist = np.zeros((n, t, MOTION_DIM), np.float32)
+    mask = np.zeros((n, t), np.float32)
+    keep = (np.linalg.norm(text, axis=1) > 0).astype(np.float32)
+    cfg = GuidanceConfig()
+
+    def denoise(x_t: np.ndarray, tt: np.ndarray) -> np.ndarray:
+        return den(x_t, tt, hist, mask, text, keep, corners, valid)
+
+    def guide(x0: np.ndarray, _t: int) -> np.ndarray:
+        feats = norm.denormalize(x0)
+        out = np.empty_like(feats)
+        for i in range(n):
+            root, rot, contact = features_to_motion(feats[i])
+            root, rot = guide_motion(root, rot, corners[i], valid[i], cfg)
+            out[i] = motion_to_features(root, rot, contact)
+        return norm.normalize(out)
+
+    loop = sample_consistency if sampler == "consistency" else sample_ddim
+    z = loop(denoise, (n, t, MOTION_DIM), steps, rng, guide if guidance else None)
+    root, rot, _ = features_to_motion(norm.denormalize(z))
+    return CANONICAL.fk(rot, root)[0]
+
+
+def baseline(corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """No generative prior: the rest pose, its joint centroid on the boxes' centroid per frame.
+    corners (N, T, K, 8, 3) -> positions (N, T, 22, 3)."""
+    rest = CANONICAL.rest_positions() + np.array([0.0, REST_PELVIS_HEIGHT, 0.0])
+    centers = corners.mean(axis=3)  # (N, T, K, 3)
+    w = valid[..., None].astype(float)
+    c = (centers * w).sum(2) / np.maximum(w.sum(2), 1.0)  # (N, T, 3)
+    c[..., 1] = np.where(valid.any(-1), c[..., 1], rest.mean(0)[1])
+    return rest[None, None] - rest.mean(0) + c[:, :, None]
+
+
+def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, boxes: list[int],
+             steps: int, sampler: str, seed: int, method: str = "teacher",
+             ) -> tuple[list[dict], dict]:
+    """Rows of figures (one per method, box count, guidance) and the generated positions."""
+    from distill.proxy_boxes import fit_boxes
+
+    rows, generated = [], {}
+    for k in boxes:
+        corners = np.stack([fit_boxes(p, BOX_SETS[k]) for p in win.positions])  # (N,T,K,8,3)
+        valid = np.ones(corners.shape[:3], bool)
+        runs: list[tuple[str, bool, np.ndarray, float]] = []
+        t0 = time.perf_counter()
+        runs.append(("baseline", False, baseline(corners, valid), time.perf_counter() - t0))
+        if den is not None and norm is not None:
+            for g in (False, True):
+                t0 = time.perf_counter()
+                pos = generate(den, norm, corners, valid, win.text, steps, sampler, g,
+                               np.random.default_rng(seed))
+                runs.append((method, g, pos, time.perf_counter() - t0))
+        for name, g, pos, secs in runs:
+            per = [motion_metrics(pos[i], win.positions[i], corners[i], valid[i])
+                   for i in range(len(pos))]
+            row = {"method": name, "boxes": k, "guidance": g, "steps": steps if name != "baseline"
+                   else 0, **{key: float(np.nanmean([m[key] for m in per])) for key in KEYS},
+                   "ms_per_window": 1000 * secs / len(pos)}
+            rows.append(row)
+            generated[(name, k, g)] = (pos, corners, valid)
+    return rows, generated
+
+
+def print_table(rows: list[dict]) -> None:
+    head = ("method", "boxes", "guid", "steps", "cover%", "ctr_cm", "mpjpe_cm", "skate",
+            "skate_gt", "jitter", "jit_gt", "ms/win")
+    print(" ".join(f"{h:>9}" for h in head))
+    for r in rows:
+        vals = (r["method"], r["boxes"], "yes" if r["guidance"] else "no", r["steps"],
+                f"{100 * r['coverage']:.1f}", f"{100 * r['center_dist_m']:.1f}",
+                f"{100 * r['mpjpe_m']:.1f}", f"{r['foot_skate']:.3f}",
+                f"{r['foot_skate_gt']:.3f}", f"{r['jitter']:.1f}", f"{r['jitter_gt']:.1f}",
+                f"{r['ms_per_window']:.0f}")
+        print(" ".join(f"{v:>9}" for v in vals))
+
+
+def resolve_model(model: str | None, backend: str) -> tuple[Denoiser, Normalizer, str]:
+    from models.inference import WEIGHTS_DIR
+
+    d = Path(model) if model else WEIGHTS_DIR / "generator"
+    use_torch = backend == "torch" or (backend == "auto" and (d / "teacher.pt").exists())
+    if use_torch:
+        return torch_denoiser(d), Normalizer.load(d / "normalizer.npz"), "torch"
+    if not (d / "generator.onnx").exists():
+        raise FileNotFoundError(f"{d}: neither teacher.pt nor generator.onnx")
+    return onnx_denoiser(d / "generator.onnx"), Normalizer.load(d / "normalizer.npz"), "onnx"
+
+
+def run(args: argparse.Namespace) -> int:
+    t0 = time.time()
+    win = load_windows(args.data, args.window, args.windows_per_clip, args.max_windows)
+    den, norm, backend = resolve_model(args.model, args.backend)
+    print(f"eval: {len(win.names)} val windows of {args.window} frames, backend {backend}, "
+          f"{args.sampler} {args.steps} steps")
+    rows, generated = evaluate(den, norm, win, args.boxes, args.steps, args.sampler, args.seed)
+    print_table(rows)
+    print(f"eval took {time.time() - t0:.0f} s")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+    if args.render:
+        render(args.render, win, generated, args.boxes)
+    return 0
+
+
+def render(prefix: str, win: EvalWindows, generated: dict, boxes: list[int],
+           clips: int = 3) -> None:
+    """Side-by-side PNGs: per clip, rows of (boxes + generated skeleton) per box count, and the
+    ground truth, at 6 evenly spaced frames."""
+    import cv2
+
+    from distill.render import draw_panel
+
+    for i in range(min(clips, len(win.names))):
+        rows = []
+        frames = np.linspace(0, win.positions.shape[1] - 1, 6).round().astype(int)
+        for k in boxes:
+            pos, corners, valid = generated[("teacher", k, True)]
+            rows.append(np.concatenate([draw_panel(pos[i, f], corners[i, f], valid[i, f],
+                                                   label=f"{k} boxes + guidance, f{f}")
+                                        for f in frames], axis=1))
+        pos, corners, valid = generated[("teacher", boxes[-1], True)]
+        rows.append(np.concatenate([draw_panel(win.positions[i, f], corners[i, f], valid[i, f],
+                                               label=f"ground truth, f{f}") for f in frames],
+                                   axis=1))
+        name = win.names[i].replace("/", "_").replace("@", "_")
+        cv2.imwrite(f"{prefix}_{name}.png", np.concatenate(rows, axis=0))
+        print(f"wrote {prefix}_{name}.png")

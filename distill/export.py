@@ -1,0 +1,82 @@
+"""Export a trained generator to ONNX for the torch-free runtime (:mod:`models.inference`).
+
+``python -m distill.export --model runs/teacher --out models/weights/generator`` writes
+``generator.onnx`` (box encoder + prior + ControlNet branch, one x0 prediction per call, dynamic
+batch, frames and box slots), ``normalizer.npz`` and ``generator.json`` (config, streaming
+defaults, provenance). ``export_model`` is also used by tests on small random models.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import torch
+
+from models.denoiser import BoxMotionModel, DenoiserConfig
+
+INPUT_NAMES = ["x_t", "t", "history", "hist_mask", "text", "text_keep", "corners", "valid"]
+
+
+class _Wrapper(torch.nn.Module):
+    def __init__(self, model: BoxMotionModel) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, x_t, t, history, hist_mask, text, text_keep, corners, valid):  # noqa: ANN001, ANN201
+        return self.model(x_t, t, history, hist_mask, text, text_keep, corners, valid)
+
+
+def example_inputs(b: int = 1, t: int = 12, k: int = 8, d: int = 139) -> tuple[torch.Tensor, ...]:
+    g = torch.Generator().manual_seed(0)
+    return (torch.randn(b, t, d, generator=g), torch.full((b,), 500, dtype=torch.long),
+            torch.randn(b, t, d, generator=g), torch.ones(b, t), torch.randn(b, 384, generator=g),
+            torch.ones(b), torch.randn(b, t, k, 8, 3, generator=g),
+            torch.ones(b, t, k, dtype=torch.bool))
+
+
+def export_model(model: BoxMotionModel, path: str | Path) -> None:
+    """Write ``model`` as an ONNX graph with dynamic batch, frame and box axes."""
+    model = model.eval()
+    dyn = {"x_t": {0: "B", 1: "T"}, "t": {0: "B"}, "history": {0: "B", 1: "T"},
+           "hist_mask": {0: "B", 1: "T"}, "text": {0: "B"}, "text_keep": {0: "B"},
+           "corners": {0: "B", 1: "T", 2: "K"}, "valid": {0: "B", 1: "T", 2: "K"},
+           "x0": {0: "B", 1: "T"}}
+    with torch.no_grad():
+        torch.onnx.export(_Wrapper(model).eval(), example_inputs(), str(path), input_names=INPUT_NAMES,
+                          output_names=["x0"], dynamic_axes=dyn, opset_version=17,
+                          dynamo=False)
+
+
+def load_teacher(model_dir: str | Path) -> BoxMotionModel:
+    d = Path(model_dir)
+    cfg = json.loads((d / "teacher.json").read_text())
+    model = BoxMotionModel(DenoiserConfig(**cfg["denoiser"]), cfg["d_box"])
+    model.load_state_dict(torch.load(d / "teacher.pt", map_location="cpu"))
+    return model.eval()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--model", required=True, help="training folder with teacher.pt/.json")
+    p.add_argument("--out", required=True, help="folder to write generator.onnx and friends")
+    p.add_argument("--steps", type=int, default=8, help="default sampler steps at run time")
+    p.add_argument("--sampler", choices=["ddim", "consistency"], default="ddim",
+                   help="sampler the runtime uses with this model")
+    a = p.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    model = load_teacher(a.model)
+    export_model(model, out / "generator.onnx")
+    shutil.copy(Path(a.model) / "normalizer.npz", out / "normalizer.npz")
+    meta = {**model.config_dict(), "streaming": {"steps": a.steps, "sampler": a.sampler},
+            "source": str(a.model)}
+    (out / "generator.json").write_text(json.dumps(meta, indent=2))
+    print(f"wrote {out / 'generator.onnx'} ({(out / 'generator.onnx').stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

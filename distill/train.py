@@ -1,0 +1,82 @@
+"""``dancingbox train``: train the box-conditioned diffusion teacher on a CPU (or GPUs).
+
+Two stages, as in the paper: ``prior`` trains :class:`~models.denoiser.MotionPrior` on all
+training motion (text-conditioned with text dropout, with random history prefixes); ``control``
+freezes the prior and trains the box encoder and the ControlNet branch on proxy boxes with the
+paper's augmentations. Each stage stops after ``--minutes`` (a time budget, so a stage fits a
+session) or ``--steps``, checkpoints every ``--ckpt-minutes`` and resumes from its checkpoint.
+Under ``torchrun`` the same command trains data-parallel (DDP, one process per GPU).
+
+Loss (x0 prediction, MDM): MSE on standardised features + ``w_pos`` x FK joint-position MSE
++ ``w_vel`` x joint-velocity MSE + ``w_foot`` x squared foot velocity where the ground truth
+says the foot is planted; all masked to real (unpadded) frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+# ---- defaults, with the reason for each value
+DEFAULTS = dict(
+    window=40,  # 2 s at 20 fps: the streaming sampler's window (history + new frames)
+    batch=64,  # fills 2 CPU cores without making a step slower than ~0.15 s
+    lr=2e-4,  # AdamW; MDM uses 1e-4 with batch 64 for far longer schedules
+    weight_decay=0.01,
+    w_pos=2.0,  # metres^2 are small next to standardised features; these bring them level
+    w_vel=2.0,
+    w_foot=2.0,
+    text_drop=0.25,  # classifier-free guidance over text
+    box_drop=0.1,  # classifier-free guidance over boxes (all boxes dropped)
+    ckpt_minutes=5.0,  # at most 5 minutes of work lost to an interruption
+    val_every=500,  # steps between validation passes
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True,
+                   help="dataset folder written by `dancingbox data build`")
+    p.add_argument("--out", default="runs/teacher", help="folder for checkpoints and weights")
+    p.add_argument("--stage", choices=["prior", "control", "both"], default="both",
+                   help="which stage to train (control needs a trained prior in --out)")
+    p.add_argument("--minutes", type=float, default=90.0, help="time budget per stage")
+    p.add_argument("--steps", type=int, default=0, help="stop after this many steps (0: no cap)")
+    p.add_argument("--batch", type=int, default=DEFAULTS["batch"], help="windows per step")
+    p.add_argument("--window", type=int, default=DEFAULTS["window"], help="frames per window")
+    p.add_argument("--lr", type=float, default=DEFAULTS["lr"], help="peak learning rate")
+    p.add_argument("--seed", type=int, default=0, help="seed for data sampling and init")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: all cores)")
+    p.add_argument("--ckpt-minutes", type=float, default=DEFAULTS["ckpt_minutes"],
+                   help="minutes between checkpoints")
+    p.add_argument("--no-resume", action="store_true", help="ignore an existing checkpoint")
+    p.add_argument("--json", default=None, help="write the final training figures here")
+
+
+def run(args: argparse.Namespace) -> int:
+    from distill.trainer import Trainer
+
+    stages = ["prior", "control"] if args.stage == "both" else [args.stage]
+    results = {}
+    for stage in stages:
+        trainer = Trainer(args, stage)
+        results[stage] = trainer.train()
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    return 0
+
+
+def is_main_process() -> bool:
+    return int(os.environ.get("RANK", "0")) == 0
+
+
+def fmt_minutes(seconds: float) -> str:
+    return f"{seconds / 60:.1f} min"
+
+
+def log(msg: str) -> None:
+    if is_main_process():
+        print(time.strftime("%H:%M:%S"), msg, flush=True)
+

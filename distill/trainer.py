@@ -1,0 +1,233 @@
+"""The training loop behind ``dancingbox train`` (one stage at a time)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from distill.train import DEFAULTS, fmt_minutes, is_main_process, log
+from distill.windows import ClipArrays, WindowSampler, clip_arrays
+from models.denoiser import BoxMotionModel, DenoiserConfig
+from models.diffusion import ALPHA_BAR, NUM_STEPS
+from models.motion_repr import Normalizer, features_to_positions_torch
+from models.skeleton import FOOT_JOINTS
+
+
+def load_clips(data_dir: str | Path, split: str) -> tuple[list[ClipArrays], list[dict]]:
+    """Clips of one split of a built dataset as training arrays, with their metadata."""
+    from distill.dataset import load_dataset
+    from models.text_encoder import TextEncoder
+
+    ds = load_dataset(data_dir, split)
+    texts = sorted({m.get("text", "") for m in ds.clips})
+    enc = TextEncoder.load()
+    emb = dict(zip(texts, enc.encode(texts), strict=True))
+    clips = [clip_arrays(ds.root_translation(i), ds.rotations(i), emb[m.get("text", "")])
+             for i, m in enumerate(ds.clips)]
+    return clips, list(ds.clips)
+
+
+def box_synthesizer(box_drop: float):  # noqa: ANN201 - returns the sampler's box_fn
+    """Proxy boxes per window with the paper's augmentations (text dropout is the sampler's)."""
+    from distill.proxy_boxes import BoxAugment, synthesize_boxes
+
+    aug = BoxAugment(drop_all_prob=box_drop, drop_text_prob=0.0)
+
+    def fn(positions: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        boxes = [synthesize_boxes(p, rng, augment=aug) for p in positions]
+        return (np.stack([b.corners for b in boxes]), np.stack([b.valid for b in boxes]))
+
+    return fn
+
+
+class Trainer:
+    def __init__(self, args: argparse.Namespace, stage: str) -> None:
+        self.args = args
+        self.stage = stage
+        self.out = Path(args.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        if args.threads:
+            torch.set_num_threads(args.threads)
+        self.ddp = int(os.environ.get("WORLD_SIZE", "1")) > 1
+        if self.ddp:
+            torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        rank = int(os.environ.get("RANK", "0"))
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        self.device = torch.device(f"cuda:{local}" if torch.cuda.is_available() else "cpu")
+        torch.manual_seed(args.seed)
+        self.rng = np.random.default_rng(args.seed + 1000 * rank)
+
+        t0 = time.time()
+        clips, _ = load_clips(args.data, "train")
+        norm_path = self.out / "normalizer.npz"
+        if norm_path.exists():
+            self.norm = Normalizer.load(norm_path)
+        else:
+            self.norm = Normalizer.fit(np.concatenate([c.features for c in clips]))
+            if is_main_process():
+                self.norm.save(norm_path)
+        box_fn = box_synthesizer(DEFAULTS["box_drop"]) if stage == "control" else None
+        self.train_sampler = WindowSampler(clips, self.norm, args.window,
+                                           text_drop=DEFAULTS["text_drop"], box_fn=box_fn)
+        val_clips, _ = load_clips(args.data, "val")
+        val_sampler = WindowSampler(val_clips, self.norm, args.window, text_drop=0.0,
+                                    box_fn=box_fn)
+        self.val_batch = val_sampler.batch(np.random.default_rng(12345), 128)
+        log(f"[{stage}] {len(clips)} train / {len(val_clips)} val clips loaded in "
+            f"{time.time() - t0:.1f} s")
+
+        self.model = BoxMotionModel(DenoiserConfig()).to(self.device)
+        if stage == "control":
+            prior = torch.load(self.out / "prior.pt", map_location=self.device)
+            self.model.prior.load_state_dict(prior)
+            self.model.reset_control_from_prior()
+            self.model.to(self.device)
+            self.model.prior.requires_grad_(False)
+            params = list(self.model.box_encoder.parameters()) + list(
+                self.model.control.parameters())
+        else:
+            params = list(self.model.prior.parameters())
+        self.params = params
+        self.opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=DEFAULTS["weight_decay"])
+        self.step = 0
+        self.elapsed = 0.0
+        self.history: list[dict] = []
+        self.ckpt_path = self.out / f"ckpt_{stage}.pt"
+        if self.ckpt_path.exists() and not args.no_resume:
+            self._load_checkpoint()
+        self.net = self.model
+        if self.ddp:
+            self.net = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[local] if self.device.type == "cuda" else None,
+                find_unused_parameters=True)
+        self.alpha_bar = torch.tensor(ALPHA_BAR, dtype=torch.float32, device=self.device)
+        self.mean = torch.tensor(self.norm.mean, device=self.device)
+        self.std = torch.tensor(self.norm.std, device=self.device)
+
+    # ------------------------------------------------------------------ checkpoints
+    def _load_checkpoint(self) -> None:
+        ck = torch.load(self.ckpt_path, map_location=self.device, weights_only=False)
+        self.model.load_state_dict(ck["model"])
+        self.opt.load_state_dict(ck["opt"])
+        self.step, self.elapsed, self.history = ck["step"], ck["elapsed"], ck["history"]
+        self.rng.bit_generator.state = ck["rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        log(f"[{self.stage}] resumed at step {self.step} ({fmt_minutes(self.elapsed)} trained)")
+
+    def _save_checkpoint(self) -> None:
+        if not is_main_process():
+            return
+        tmp = self.ckpt_path.with_suffix(".tmp")
+        torch.save({"model": self.model.state_dict(), "opt": self.opt.state_dict(),
+                    "step": self.step, "elapsed": self.elapsed, "history": self.history,
+                    "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state()},
+                   tmp)
+        os.replace(tmp, self.ckpt_path)  # atomic: a crash never leaves a half checkpoint
+
+    # ------------------------------------------------------------------ loss
+    def _tensors(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        return {k: torch.from_numpy(np.ascontiguousarray(v)).to(self.device)
+                for k, v in batch.items()}
+
+    def loss(self, b: dict[str, torch.Tensor], t: torch.Tensor | None = None,
+             noise_seed: int | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+        x0 = b["x0"]
+        bsz = x0.shape[0]
+        gen = None
+        if noise_seed is not None:
+            gen = torch.Generator(device=self.device).manual_seed(noise_seed)
+        if t is None:
+            t = torch.randint(0, NUM_STEPS, (bsz,), device=self.device, generator=gen)
+        noise = torch.randn(x0.shape, device=self.device, generator=gen)
+        ab = self.alpha_bar[t][:, None, None]
+        x_t = ab.sqrt() * x0 + (1 - ab).sqrt() * noise
+        kw = {}
+        if self.stage == "control":
+            kw = {"corners": b["corners"], "valid": b["valid"]}
+        pred = self.net(x_t, t, b["history"], b["hist_mask"], b["text"], b["text_keep"], **kw)
+        m = b["frame_mask"]  # (B, T)
+        mse = (((pred - x0) ** 2).mean(-1) * m).sum() / m.sum()
+        p_pred = features_to_positions_torch(pred * self.std + self.mean)  # (B, T, 22, 3)
+        p_gt = b["positions"]
+        pos = ((((p_pred - p_gt) ** 2).sum(-1).mean(-1)) * m).sum() / m.sum()
+        mv = m[:, 1:] * m[:, :-1]
+        v_pred, v_gt = p_pred[:, 1:] - p_pred[:, :-1], p_gt[:, 1:] - p_gt[:, :-1]
+        vel = ((((v_pred - v_gt) ** 2).sum(-1).mean(-1)) * mv).sum() / mv.sum()
+        contact = (x0[:, 1:, 135:139] * self.std[135:139] + self.mean[135:139]) > 0.5
+        foot_v = (v_pred[:, :, list(FOOT_JOINTS)] ** 2).sum(-1)  # (B, T-1, 4)
+        foot = (foot_v * contact * mv[..., None]).sum() / mv.sum()
+        total = (mse + DEFAULTS["w_pos"] * pos + DEFAULTS["w_vel"] * vel
+                 + DEFAULTS["w_foot"] * foot)
+        mpjpe = (((p_pred - p_gt) ** 2).sum(-1).sqrt().mean(-1) * m).sum() / m.sum()
+        return total, {"loss": float(total), "mse": float(mse), "mpjpe_m": float(mpjpe)}
+
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        self.model.eval()
+        b = self._tensors(self.val_batch)
+        out: dict[str, float] = {}
+        for tv in (100, 500, 900):
+            t = torch.full((b["x0"].shape[0],), tv, device=self.device, dtype=torch.long)
+            _, stats = self.loss(b, t, noise_seed=tv)
+            out[f"val_mse_t{tv}"] = stats["mse"]
+            out[f"val_mpjpe_m_t{tv}"] = stats["mpjpe_m"]
+        self.model.train()
+        return out
+
+    # ------------------------------------------------------------------ loop
+    def train(self) -> dict:
+        args = self.args
+        budget = args.minutes * 60
+        last_ckpt = time.time()
+        start = time.time() - self.elapsed
+        log(f"[{self.stage}] training: {sum(p.numel() for p in self.params) / 1e6:.2f} M "
+            f"trainable parameters, budget {args.minutes:.0f} min")
+        self.model.train()
+        ema = None
+        while True:
+            self.elapsed = time.time() - start
+            if self.elapsed >= budget or (args.steps and self.step >= args.steps):
+                break
+            frac = min(self.elapsed / budget, 1.0)
+            lr = args.lr * min(1.0, (self.step + 1) / 500) * (0.1 + 0.9 * 0.5 * (
+                1 + np.cos(np.pi * frac)))  # warm-up, then cosine over the time budget
+            for g in self.opt.param_groups:
+                g["lr"] = lr
+            batch = self._tensors(self.train_sampler.batch(self.rng, args.batch))
+            loss, stats = self.loss(batch)
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.params, 1.0)
+            self.opt.step()
+            self.step += 1
+            ema = stats if ema is None else {k: 0.98 * ema[k] + 0.02 * v for k, v in stats.items()}
+            if self.step % 50 == 0:
+                log(f"[{self.stage}] step {self.step} {fmt_minutes(self.elapsed)}/"
+                    f"{args.minutes:.0f} min lr {lr:.1e} loss {ema['loss']:.4f} "
+                    f"mse {ema['mse']:.4f} mpjpe {ema['mpjpe_m'] * 100:.1f} cm")
+            if self.step % DEFAULTS["val_every"] == 0:
+                v = self.validate()
+                self.history.append({"step": self.step, "minutes": self.elapsed / 60, **v})
+                log(f"[{self.stage}] val " + " ".join(f"{k} {x:.4f}" for k, x in v.items()))
+            if time.time() - last_ckpt > args.ckpt_minutes * 60:
+                self._save_checkpoint()
+                last_ckpt = time.time()
+        v = self.validate()
+        self.history.append({"step": self.step, "minutes": self.elapsed / 60, **v})
+        self._save_checkpoint()
+        if is_main_process():
+            if self.stage == "prior":
+                torch.save(self.model.prior.state_dict(), self.out / "prior.pt")
+            else:
+                torch.save(self.model.state_dict(), self.out / "teacher.pt")
+                (self.out / "teacher.json").write_text(json.dumps(self.model.config_dict()))
+        log(f"[{self.stage}] done: {self.step} steps in {fmt_minutes(self.elapsed)}; "
+            + " ".join(f"{k} {x:.4f}" for k, x in v.items()))
+        return {"steps": self.step, "minutes": self.elapsed / 60, "final": v,
+                "params_m": sum(p.numel() for p in self.params) / 1e6}

@@ -1,0 +1,119 @@
+"""Training windows for the generator: motion features, history masks, proxy boxes, text.
+
+A batch is built from random windows of ``window`` frames (20 fps) of the training clips:
+
+* a random yaw about +Y (the boxes carry heading, so the model must read it from them);
+* the window frame of :mod:`models.motion_repr`: x/z shifted so the anchor (the root at the
+  window's first frame, plus Gaussian noise of ``anchor_noise_m``) is the origin - at run time
+  the anchor is the last published root or the boxes' centroid, never exactly the root;
+* a history prefix of random length (0 half the time, else 1..window-1 frames) given to the model
+  as known frames, which is how the streaming sampler continues published motion;
+* proxy boxes synthesised from the window's joints with the paper's augmentations
+  (:mod:`distill.proxy_boxes`), for the ControlNet stage;
+* text embeddings per clip, dropped with probability ``text_drop`` (classifier-free guidance).
+
+Clips shorter than the window are padded with their last frame; ``frame_mask`` excludes the
+padding from the losses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from models.geometry import axis_angle_to_matrix
+from models.motion_repr import MOTION_DIM, Normalizer, motion_to_features
+from models.skeleton import CANONICAL, foot_contacts
+
+
+@dataclass
+class ClipArrays:
+    """One training clip at 20 fps: features (T, 139) unnormalised, positions (T, 22, 3),
+    text embedding (384,) (zeros = no text)."""
+
+    features: np.ndarray
+    positions: np.ndarray
+    text: np.ndarray
+
+
+def clip_arrays(root: np.ndarray, local_rot: np.ndarray, text_emb: np.ndarray,
+                fps: float = 20.0) -> ClipArrays:
+    """root (T, 3), local_rot (T, 22, 3, 3) -> :class:`ClipArrays` (FK and foot contacts)."""
+    pos = CANONICAL.fk(local_rot, root)[0]
+    feats = motion_to_features(root, local_rot, foot_contacts(pos, fps))
+    return ClipArrays(feats, pos.astype(np.float32), text_emb.astype(np.float32))
+
+
+def _yaw(features: np.ndarray, positions: np.ndarray, angle: float,
+         anchor_xz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotate a window about +Y by ``angle`` and shift x/z so ``anchor_xz`` (after rotation) is
+    the origin. features (T, 139), positions (T, 22, 3)."""
+    r = axis_angle_to_matrix(np.array([0.0, angle, 0.0]))
+    f = features.astype(np.float64).copy()
+    p = positions @ r.T
+    f[:, 0:3] = f[:, 0:3] @ r.T
+    # pelvis 6D (first two columns of its world rotation) rotate with the world
+    f[:, 3:6] = f[:, 3:6] @ r.T
+    f[:, 6:9] = f[:, 6:9] @ r.T
+    shift = np.array([anchor_xz[0], 0.0, anchor_xz[1]])
+    shift = r @ shift
+    shift[1] = 0.0
+    f[:, 0:3] -= shift
+    p = p - shift
+    return f.astype(np.float32), p.astype(np.float32)
+
+
+class WindowSampler:
+    """Random training batches. ``box_fn(positions (B, T, 22, 3), rng) -> (corners (B, T, K, 8,
+    3), valid (B, T, K))`` synthesises proxy boxes (None for the prior stage)."""
+
+    def __init__(self, clips: list[ClipArrays], normalizer: Normalizer, window: int = 40,
+                 anchor_noise_m: float = 0.15, text_drop: float = 0.25, box_fn=None) -> None:  # noqa: ANN001
+        if not clips:
+            raise ValueError("WindowSampler: no training clips")
+        self.clips = clips
+        self.norm = normalizer
+        self.window = window
+        self.anchor_noise_m = anchor_noise_m
+        self.text_drop = text_drop
+        self.box_fn = box_fn
+        lengths = np.array([len(c.features) for c in clips], dtype=np.float64)
+        # sample clips by how many windows they hold, so long clips are not under-used
+        self.p = np.maximum(lengths - window + 1, 1.0)
+        self.p /= self.p.sum()
+
+    def batch(self, rng: np.random.Generator, size: int) -> dict[str, np.ndarray]:
+        """Arrays: x0 (B, T, D) normalised; positions (B, T, 22, 3); history (B, T, D);
+        hist_mask (B, T); frame_mask (B, T); text (B, 384); text_keep (B,); and, with box_fn,
+        corners (B, T, K, 8, 3) and valid (B, T, K)."""
+        t = self.window
+        x0 = np.empty((size, t, MOTION_DIM), np.float32)
+        pos = np.empty((size, t, 22, 3), np.float32)
+        frame_mask = np.ones((size, t), np.float32)
+        text = np.empty((size, self.clips[0].text.shape[0]), np.float32)
+        idx = rng.choice(len(self.clips), size=size, p=self.p)
+        for b, ci in enumerate(idx):
+            c = self.clips[ci]
+            n = len(c.features)
+            s = int(rng.integers(0, max(n - t, 0) + 1))
+            f, p = c.features[s:s + t], c.positions[s:s + t]
+            if len(f) < t:  # pad short clips with their last frame
+                frame_mask[b, len(f):] = 0.0
+                f = np.concatenate([f, np.repeat(f[-1:], t - len(f), axis=0)])
+                p = np.concatenate([p, np.repeat(p[-1:], t - len(p), axis=0)])
+            anchor = f[0, [0, 2]] + rng.normal(scale=self.anchor_noise_m, size=2)
+            f, p = _yaw(f, p, float(rng.uniform(0, 2 * np.pi)), anchor)
+            x0[b] = self.norm.normalize(f)
+            pos[b] = p
+            text[b] = c.text
+        hist_len = np.where(rng.random(size) < 0.5, 0, rng.integers(1, t, size=size))
+        hist_mask = (np.arange(t)[None] < hist_len[:, None]).astype(np.float32)
+        has_text = np.linalg.norm(text, axis=1) > 0
+        text_keep = ((rng.random(size) >= self.text_drop) & has_text).astype(np.float32)
+        out = {"x0": x0, "positions": pos, "history": x0 * hist_mask[..., None],
+               "hist_mask": hist_mask, "frame_mask": frame_mask, "text": text,
+               "text_keep": text_keep}
+        if self.box_fn is not None:
+            out["corners"], out["valid"] = self.box_fn(pos, rng)
+        return out

@@ -1,0 +1,226 @@
+"""Torch-free generator inference on onnxruntime: a denoiser session and a streaming sampler.
+
+:class:`OnnxDenoiser` runs an exported generator graph (``distill/export.py``): inputs
+``x_t (B,T,139) f32, t (B,) i64, history (B,T,139) f32, hist_mask (B,T) f32, text (B,384) f32,
+text_keep (B,) f32, corners (B,T,K,8,3) f32, valid (B,T,K) bool`` -> ``x0 (B,T,139) f32``
+(standardised features, :mod:`models.motion_repr`).
+
+:class:`StreamingGenerator` turns box frames arriving one by one (20 fps) into skeleton frames:
+it keeps a sliding window of ``history`` published frames plus ``hop`` new ones, samples the
+window with the published frames given as known history (they are never changed), optionally
+applies box-joint guidance to the new frames, and publishes the new frames. Box frames are in
+the capture world frame at puppet scale; the generator scales them to human size (see
+:func:`puppet_scale`) and places the motion back in the capture world at human scale.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from models.diffusion import sample_consistency, sample_ddim
+from models.guidance import GuidanceConfig, guide_motion
+from models.motion_repr import (
+    CONTACT,
+    MOTION_DIM,
+    Normalizer,
+    features_to_motion,
+    motion_to_features,
+)
+from models.skeleton import CANONICAL, NUM_JOINTS
+from models.geometry import matrix_to_quat
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+#: Height of the union of a human's proxy boxes (toes to head top, with margins), metres.
+HUMAN_BOX_HEIGHT_M = 1.80
+MAX_BOXES = 8
+
+
+class ModelFileError(ValueError):
+    """A generator model file is missing, unreadable or has the wrong inputs/outputs."""
+
+
+_INPUTS = {"x_t": 3, "t": 1, "history": 3, "hist_mask": 2, "text": 2, "text_keep": 1,
+           "corners": 5, "valid": 3}
+
+
+class OnnxDenoiser:
+    """x0 prediction with an exported graph; ``threads`` caps onnxruntime's intra-op threads."""
+
+    def __init__(self, path: str | Path, threads: int = 1) -> None:
+        import onnxruntime as ort
+
+        path = Path(path)
+        if not path.is_file():
+            raise ModelFileError(f"generator model {path} does not exist")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(str(path), opts,
+                                                providers=ort.get_available_providers())
+        except Exception as e:  # onnxruntime raises several private types
+            raise ModelFileError(f"generator model {path} cannot be loaded: {e}") from None
+        got = {i.name: len(i.shape) for i in self.session.get_inputs()}
+        if got != _INPUTS:
+            raise ModelFileError(f"generator model {path} has inputs {got}, expected {_INPUTS}")
+
+    def __call__(self, x_t: np.ndarray, t: np.ndarray, history: np.ndarray,
+                 hist_mask: np.ndarray, text: np.ndarray, text_keep: np.ndarray,
+                 corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        feeds = {"x_t": x_t.astype(np.float32), "t": t.astype(np.int64),
+                 "history": history.astype(np.float32), "hist_mask": hist_mask.astype(np.float32),
+                 "text": text.astype(np.float32), "text_keep": text_keep.astype(np.float32),
+                 "corners": corners.astype(np.float32), "valid": valid.astype(bool)}
+        return self.session.run(["x0"], feeds)[0]
+
+
+def puppet_scale(corners: np.ndarray, valid: np.ndarray) -> float:
+    """Human/puppet scale factor from one box frame: the union of the valid boxes' vertical
+    extent maps to :data:`HUMAN_BOX_HEIGHT_M`. corners (K, 8, 3), valid (K,)."""
+    c = corners[valid]
+    if len(c) == 0:
+        raise ValueError("puppet_scale: no valid box")
+    extent = float(c[..., 1].max() - min(0.0, float(c[..., 1].min())))
+    return HUMAN_BOX_HEIGHT_M / max(extent, 1e-3)
+
+
+@dataclass
+class SkeletonOut:
+    """One published frame: positions (22, 3) world m (human scale), rotations (22, 4) local
+    quaternions (w, x, y, z), root (3,), contacts (4,) bool, and the box frame it answers."""
+
+    frame_id: int
+    capture_ns: int
+    positions: np.ndarray
+    rotations: np.ndarray
+    root: np.ndarray
+    contacts: np.ndarray
+
+
+@dataclass
+class StreamingConfig:
+    history: int = 36  # published frames given as context (1.8 s): enough for gait phase
+    hop: int = 4  # new frames per window: 4 -> 5 windows/s; 1 -> a window per box frame
+    steps: int = 4  # sampler steps per window
+    sampler: str = "ddim"  # "ddim" (teacher) or "consistency" (distilled student)
+    guidance: bool = True
+    seed: int = 0
+
+
+class StreamingGenerator:
+    """Box frames in (one by one), skeleton frames out; published frames are never changed."""
+
+    def __init__(self, denoiser: OnnxDenoiser, normalizer: Normalizer,
+                 cfg: StreamingConfig = StreamingConfig(), text_embedding: np.ndarray | None = None,
+                 scale: float | None = None) -> None:
+        self.den = denoiser
+        self.norm = normalizer
+        self.cfg = cfg
+        self.rng = np.random.default_rng(cfg.seed)
+        self.text = np.zeros(384, np.float32) if text_embedding is None else text_embedding
+        self.scale = scale
+        self.published: deque[np.ndarray] = deque(maxlen=cfg.history)  # world-frame features
+        self.boxes: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=cfg.history + cfg.hop)
+        self.pending: list[tuple[int, int]] = []  # (frame_id, capture_ns) awaiting output
+
+    @staticmethod
+    def load(model_dir: str | Path = WEIGHTS_DIR / "generator", **kw) -> StreamingGenerator:  # noqa: ANN003
+        """From a folder with ``generator.onnx``, ``normalizer.npz`` and ``generator.json``."""
+        d = Path(model_dir)
+        meta = json.loads((d / "generator.json").read_text()) if (d / "generator.json").exists() \
+            else {}
+        cfg = StreamingConfig(**{**meta.get("streaming", {}), **kw.pop("cfg", {})})
+        return StreamingGenerator(OnnxDenoiser(d / "generator.onnx"),
+                                  Normalizer.load(d / "normalizer.npz"), cfg, **kw)
+
+    def set_text(self, embedding: np.ndarray | None) -> None:
+        self.text = np.zeros(384, np.float32) if embedding is None else embedding
+
+    def reset(self) -> None:
+        self.published.clear()
+        self.boxes.clear()
+        self.pending.clear()
+        self.scale = None
+
+    def push(self, frame_id: int, capture_ns: int, corners: np.ndarray,
+             valid: np.ndarray) -> list[SkeletonOut]:
+        """Add one box frame (corners (K, 8, 3) world m at puppet scale, valid (K,)); returns
+        the skeleton frames published by this call (``hop`` of them every ``hop`` calls)."""
+        corners = np.asarray(corners, np.float32)
+        valid = np.asarray(valid, bool)
+        if corners.ndim != 3 or corners.shape[1:] != (8, 3) or len(corners) > MAX_BOXES:
+            raise ValueError(f"corners must be (K<=8, 8, 3), got {corners.shape}")
+        if valid.shape != (len(corners),):
+            raise ValueError(f"valid must be ({len(corners)},), got {valid.shape}")
+        valid = valid & np.all(np.isfinite(corners), axis=(1, 2))
+        if self.scale is None and valid.any():
+            self.scale = puppet_scale(corners, valid)
+        pad_c = np.zeros((MAX_BOXES, 8, 3), np.float32)
+        pad_v = np.zeros(MAX_BOXES, bool)
+        pad_c[: len(corners)] = np.nan_to_num(corners) * (self.scale or 1.0)
+        pad_v[: len(corners)] = valid
+        self.boxes.append((pad_c, pad_v))
+        self.pending.append((frame_id, capture_ns))
+        if len(self.pending) < self.cfg.hop:
+            return []
+        return self._generate()
+
+    def _generate(self) -> list[SkeletonOut]:
+        hop = len(self.pending)
+        hist = np.array(self.published) if self.published else np.zeros((0, MOTION_DIM))
+        h = len(hist)
+        t = h + hop
+        boxes = list(self.boxes)[-t:]
+        corners = np.stack([b[0] for b in boxes])  # (T, 8, 8, 3)
+        valid = np.stack([b[1] for b in boxes])  # (T, 8)
+        if h:
+            anchor = hist[-1, [0, 2]]
+        elif valid.any():
+            anchor = corners[valid][..., [0, 2]].reshape(-1, 2).mean(0)
+        else:
+            anchor = np.zeros(2)
+        shift = np.array([anchor[0], 0.0, anchor[1]], np.float32)
+        hist_local = hist.copy()
+        if h:
+            hist_local[:, 0:3] -= shift
+        history = np.zeros((1, t, MOTION_DIM), np.float32)
+        history[0, :h] = self.norm.normalize(hist_local) if h else 0.0
+        hist_mask = np.zeros((1, t), np.float32)
+        hist_mask[0, :h] = 1.0
+        c_local = (corners - shift)[None].astype(np.float32)
+        v = valid[None]
+        text = self.text[None].astype(np.float32)
+        keep = np.array([float(np.linalg.norm(self.text) > 0)], np.float32)
+
+        def denoise(x_t: np.ndarray, tt: np.ndarray) -> np.ndarray:
+            x0 = self.den(x_t, tt, history, hist_mask, text, keep, c_local, v)
+            x0[:, :h] = history[:, :h]  # published frames are known exactly
+            return x0
+
+        sampler = sample_consistency if self.cfg.sampler == "consistency" else sample_ddim
+        z = sampler(denoise, (1, t, MOTION_DIM), self.cfg.steps, self.rng)
+        feats = self.norm.denormalize(z[0])  # (T, 139) window frame
+        root, rot, contacts = features_to_motion(feats)
+        if self.cfg.guidance and v[0, h:].any():
+            fw = np.zeros(t)
+            fw[h:] = 1.0
+            root, rot = guide_motion(root, rot, c_local[0], v[0], GuidanceConfig(),
+                                     frame_weight=fw)
+        new = motion_to_features(root[h:] + shift, rot[h:], contacts[h:])  # world frame
+        out = []
+        pos = CANONICAL.fk(rot[h:], root[h:] + shift)[0]
+        quats = matrix_to_quat(rot[h:])
+        for i, (fid, ns) in enumerate(self.pending):
+            self.published.append(new[i])
+            out.append(SkeletonOut(fid, ns, pos[i].astype(np.float32),
+                                   quats[i].astype(np.float32),
+                                   (root[h + i] + shift).astype(np.float32),
+                                   new[i, CONTACT] > 0.5))
+        self.pending = []
+        assert quats.shape[1] == NUM_JOINTS
+        return out

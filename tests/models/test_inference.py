@@ -1,0 +1,108 @@
+"""torch vs ONNX agreement, the streaming sampler's contract, and bad model files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from distill.export import example_inputs, export_model
+from models import geometry as g
+from models.denoiser import BoxMotionModel, DenoiserConfig
+from models.inference import ModelFileError, OnnxDenoiser, StreamingConfig, StreamingGenerator
+from models.motion_repr import MOTION_DIM, Normalizer
+
+SMALL = DenoiserConfig(d_model=64, n_layers=2, n_heads=4, max_frames=48)
+
+
+@pytest.fixture(scope="module")
+def small_onnx(tmp_path_factory: pytest.TempPathFactory) -> tuple[BoxMotionModel, Path]:
+    torch.manual_seed(0)
+    model = BoxMotionModel(SMALL, d_box=32).eval()
+    with torch.no_grad():  # make the zero-initialised branch matter
+        for p in model.control.parameters():
+            p.normal_(0, 0.05)
+    path = tmp_path_factory.mktemp("onnx") / "generator.onnx"
+    export_model(model, path)
+    return model, path
+
+
+@pytest.mark.parametrize(("b", "t", "k"), [(1, 12, 8), (2, 30, 3), (1, 5, 1)])
+def test_onnx_matches_torch(small_onnx: tuple[BoxMotionModel, Path], b: int, t: int,
+                            k: int) -> None:
+    model, path = small_onnx
+    den = OnnxDenoiser(path)
+    ins = list(example_inputs(b, t, k))
+    ins[7][..., -1] = False  # a padded box slot
+    ins[5][0] = 0.0  # text dropped for the first item
+    with torch.no_grad():
+        ref = model(*ins).numpy()
+    out = den(*[x.numpy() for x in ins])
+    assert out.shape == (b, t, MOTION_DIM)
+    assert np.abs(out - ref).max() < 1e-4
+
+
+def _normalizer() -> Normalizer:
+    return Normalizer(np.zeros(MOTION_DIM, np.float32), np.ones(MOTION_DIM, np.float32))
+
+
+def _box_frame(i: int, k: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    centers = np.array([[0.0, 0.25, 0.0], [0.0, 0.12, 0.0], [0.05, 0.05, 0.0]])[:k]
+    centers = centers + np.array([0.01 * i, 0.0, 0.0])
+    corners = np.stack([g.box_to_corners(c, np.eye(3), np.full(3, 0.03)) for c in centers])
+    return corners.astype(np.float32), np.ones(k, bool)
+
+
+def test_streaming_publishes_hop_frames_and_never_changes_them(
+        small_onnx: tuple[BoxMotionModel, Path]) -> None:
+    _, path = small_onnx
+    cfg = StreamingConfig(history=8, hop=2, steps=2, guidance=True)
+    gen = StreamingGenerator(OnnxDenoiser(path), _normalizer(), cfg)
+    published = []
+    for i in range(14):
+        corners, valid = _box_frame(i, k=3 if i < 7 else 2)  # part count changes mid-stream
+        if i in (9, 10):
+            valid[:] = False  # full occlusion
+        out = gen.push(i, 1000 + i, corners, valid)
+        assert len(out) == (2 if i % 2 == 1 else 0)
+        for s in out:
+            assert s.positions.shape == (22, 3) and s.rotations.shape == (22, 4)
+            assert np.all(np.isfinite(s.positions))
+            assert np.allclose(np.linalg.norm(s.rotations, axis=1), 1.0, atol=1e-4)
+            published.append(s)
+        # history kept inside the generator equals what was published
+        hist = list(gen.published)
+        for h, s in zip(hist[::-1], published[::-1], strict=False):
+            assert np.allclose(h[0:3], s.root, atol=1e-5)
+    assert [s.frame_id for s in published] == list(range(14))
+    assert gen.scale is not None and gen.scale > 1.0  # puppet boxes scaled up to human size
+
+
+def test_streaming_rejects_bad_box_shapes(small_onnx: tuple[BoxMotionModel, Path]) -> None:
+    gen = StreamingGenerator(OnnxDenoiser(small_onnx[1]), _normalizer())
+    with pytest.raises(ValueError, match="corners"):
+        gen.push(0, 0, np.zeros((9, 8, 3)), np.ones(9, bool))
+    with pytest.raises(ValueError, match="valid"):
+        gen.push(0, 0, np.zeros((2, 8, 3)), np.ones(3, bool))
+
+
+def test_bad_model_files(tmp_path: Path, small_onnx: tuple[BoxMotionModel, Path]) -> None:
+    with pytest.raises(ModelFileError, match="does not exist"):
+        OnnxDenoiser(tmp_path / "missing.onnx")
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"not an onnx file")
+    with pytest.raises(ModelFileError, match="cannot be loaded"):
+        OnnxDenoiser(junk)
+    # a valid ONNX graph with the wrong inputs
+    import onnx
+    from onnx import TensorProto, helper
+
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3])
+    y = helper.make_tensor_value_info("x0", TensorProto.FLOAT, [1, 3])
+    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["x0"])], "g", [x], [y])
+    wrong = tmp_path / "wrong.onnx"
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), wrong)
+    with pytest.raises(ModelFileError, match="inputs"):
+        OnnxDenoiser(wrong)
