@@ -45,7 +45,8 @@ def export_model(model: BoxMotionModel, path: str | Path) -> None:
            "corners": {0: "B", 1: "T", 2: "K"}, "valid": {0: "B", 1: "T", 2: "K"},
            "x0": {0: "B", 1: "T"}}
     with torch.no_grad():
-        torch.onnx.export(_Wrapper(model).eval(), example_inputs(), str(path), input_names=INPUT_NAMES,
+        torch.onnx.export(_Wrapper(model).eval(), example_inputs(), str(path),
+                          input_names=INPUT_NAMES,
                           output_names=["x0"], dynamic_axes=dyn, opset_version=17,
                           dynamo=False)
 
@@ -74,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     meta = {**model.config_dict(), "streaming": {"steps": a.steps, "sampler": a.sampler},
             "source": str(a.model)}
     (out / "generator.json").write_text(json.dumps(meta, indent=2))
-    print(f"wrote {out / 'generator.onnx'} ({(out / 'generator.onnx').stat().st_size / 1e6:.1f} MB)")
+    size_mb = (out / "generator.onnx").stat().st_size / 1e6
+    print(f"wrote {out / 'generator.onnx'} ({size_mb:.1f} MB)")
     return 0
 
 

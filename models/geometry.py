@@ -391,6 +391,63 @@ def points_in_box(
     return np.all(np.abs(local) <= np.asarray(half)[..., None, :] + tol, axis=-1)
 
 
+
+def surface_box(
+    points: np.ndarray, axes: np.ndarray | None = None, iters: int = 2, margin: float = 0.0,
+    min_half: float = 1e-3,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Oriented box whose faces best fit points sampled on an object's visible surface.
+
+    PCA axes are arbitrary for near-isotropic sets (a cube's visible faces) and for partial
+    views (two faces of a leg); this turns the box about each of its axes in turn to the angle
+    where the points projected on the orthogonal plane lie closest to the edges of their
+    bounding rectangle (the L-shape "closeness" criterion of laser box fitting: mean distance to
+    the nearest edge), searched at 1 degree then 0.05 degree.
+
+    points: (N, 3) (N >= 1); axes: (3, 3) starting axes (columns; default :func:`pca_box`'s).
+    Returns center (3,), axes (3, 3) (det +1, columns sorted by decreasing extent, signs as in
+    :func:`pca_box`), half (3,) (+ margin, at least min_half).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+        raise ValueError(f"surface_box: points must be (N>=1, 3), got {p.shape}")
+    a = pca_box(p)[1] if axes is None else np.asarray(axes, dtype=np.float64).copy()
+    mu = p.mean(axis=0)
+    for _ in range(iters):
+        for i in range(3):
+            j, k = (i + 1) % 3, (i + 2) % 3
+            uv = (p - mu) @ a[:, [j, k]]  # (N, 2) in the plane orthogonal to axis i
+            best = 0.0
+            for span, step in ((45.0, 1.0), (1.0, 0.05)):
+                th = np.deg2rad(best + np.arange(-span, span + step / 2, step))
+                c, s = np.cos(th), np.sin(th)
+                u = uv[:, 0:1] * c + uv[:, 1:2] * s  # (N, T)
+                v = -uv[:, 0:1] * s + uv[:, 1:2] * c
+                du = np.minimum(u - u.min(axis=0), u.max(axis=0) - u)
+                dv = np.minimum(v - v.min(axis=0), v.max(axis=0) - v)
+                closeness = np.minimum(du, dv).mean(axis=0)
+                best = float(np.rad2deg(th[int(np.argmin(closeness))]))
+            t = np.deg2rad(best)
+            aj, ak = a[:, j].copy(), a[:, k].copy()
+            a[:, j] = np.cos(t) * aj + np.sin(t) * ak
+            a[:, k] = -np.sin(t) * aj + np.cos(t) * ak
+    local = (p - mu) @ a
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    order = np.argsort(-(hi - lo), kind="stable")
+    a, lo, hi = a[:, order], lo[order], hi[order]
+    flip = np.ones(3)
+    for i in range(3):
+        if a[np.argmax(np.abs(a[:, i])), i] < 0:
+            flip[i] = -1.0
+    if np.linalg.det(a * flip) < 0:
+        flip[2] *= -1.0
+    a = a * flip
+    lo, hi = np.where(flip > 0, lo, -hi), np.where(flip > 0, hi, -lo)
+    center = mu + a @ ((lo + hi) / 2)
+    half = np.maximum((hi - lo) / 2 + margin, min_half)
+    return center, a, half
+
+
 # --------------------------------------------------------------------------- SE(3)
 
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from models.diffusion import sample_consistency, sample_ddim
+from models.geometry import matrix_to_quat
 from models.guidance import GuidanceConfig, guide_motion
 from models.motion_repr import (
     CONTACT,
@@ -32,7 +33,6 @@ from models.motion_repr import (
     motion_to_features,
 )
 from models.skeleton import CANONICAL, NUM_JOINTS
-from models.geometry import matrix_to_quat
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 #: Height of the union of a human's proxy boxes (toes to head top, with margins), metres.
@@ -116,8 +116,9 @@ class StreamingGenerator:
     """Box frames in (one by one), skeleton frames out; published frames are never changed."""
 
     def __init__(self, denoiser: OnnxDenoiser, normalizer: Normalizer,
-                 cfg: StreamingConfig = StreamingConfig(), text_embedding: np.ndarray | None = None,
+                 cfg: StreamingConfig | None = None, text_embedding: np.ndarray | None = None,
                  scale: float | None = None) -> None:
+        cfg = cfg or StreamingConfig()
         self.den = denoiser
         self.norm = normalizer
         self.cfg = cfg
