@@ -131,7 +131,13 @@ def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.nda
     def denoise(x_t: np.ndarray, tt: np.ndarray) -> np.ndarray:
         return den(x_t, tt, hist, mask, text, keep, corners, valid)
 
+    every = max(1, steps // 50)  # long samplers are guided at 50 evenly spaced steps
+    calls = [0]
+
     def guide(x0: np.ndarray, _t: int) -> np.ndarray:
+        calls[0] += 1
+        if calls[0] % every and calls[0] != steps:
+            return x0
         feats = norm.denormalize(x0)
         out = np.empty_like(feats)
         for i in range(n):

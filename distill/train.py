@@ -31,6 +31,7 @@ DEFAULTS = dict(
     w_foot=2.0,
     text_drop=0.25,  # classifier-free guidance over text
     box_drop=0.1,  # classifier-free guidance over boxes (all boxes dropped)
+    warmup=500,  # steps of linear warm-up (capped at a tenth of --steps when that is set)
     ckpt_minutes=5.0,  # at most 5 minutes of work lost to an interruption
     val_every=500,  # steps between validation passes
 )
@@ -47,6 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch", type=int, default=DEFAULTS["batch"], help="windows per step")
     p.add_argument("--window", type=int, default=DEFAULTS["window"], help="frames per window")
     p.add_argument("--lr", type=float, default=DEFAULTS["lr"], help="peak learning rate")
+    p.add_argument("--d-model", type=int, default=256, help="transformer width")
+    p.add_argument("--layers", type=int, default=4, help="transformer blocks (prior and branch)")
     p.add_argument("--seed", type=int, default=0, help="seed for data sampling and init")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: all cores)")
     p.add_argument("--ckpt-minutes", type=float, default=DEFAULTS["ckpt_minutes"],

@@ -82,7 +82,8 @@ class Trainer:
         log(f"[{stage}] {len(clips)} train / {len(val_clips)} val clips loaded in "
             f"{time.time() - t0:.1f} s")
 
-        self.model = BoxMotionModel(DenoiserConfig()).to(self.device)
+        cfg = DenoiserConfig(d_model=args.d_model, n_layers=args.layers)
+        self.model = BoxMotionModel(cfg, d_box=args.d_model).to(self.device)
         if stage == "control":
             prior = torch.load(self.out / "prior.pt", map_location=self.device)
             self.model.prior.load_state_dict(prior)
@@ -165,7 +166,7 @@ class Trainer:
         total = (mse + DEFAULTS["w_pos"] * pos + DEFAULTS["w_vel"] * vel
                  + DEFAULTS["w_foot"] * foot)
         mpjpe = (((p_pred - p_gt) ** 2).sum(-1).sqrt().mean(-1) * m).sum() / m.sum()
-        return total, {"loss": float(total), "mse": float(mse), "mpjpe_m": float(mpjpe)}
+        return total, {"loss": total.item(), "mse": mse.item(), "mpjpe_m": mpjpe.item()}
 
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
@@ -190,13 +191,17 @@ class Trainer:
             f"trainable parameters, budget {args.minutes:.0f} min")
         self.model.train()
         ema = None
+        warmup = DEFAULTS["warmup"] if not args.steps else min(DEFAULTS["warmup"],
+                                                               max(1, args.steps // 10))
         while True:
             self.elapsed = time.time() - start
             if self.elapsed >= budget or (args.steps and self.step >= args.steps):
                 break
             frac = min(self.elapsed / budget, 1.0)
-            lr = args.lr * min(1.0, (self.step + 1) / 500) * (0.1 + 0.9 * 0.5 * (
-                1 + np.cos(np.pi * frac)))  # warm-up, then cosine over the time budget
+            if args.steps:
+                frac = max(frac, self.step / args.steps)
+            lr = args.lr * min(1.0, (self.step + 1) / warmup) * (0.1 + 0.9 * 0.5 * (
+                1 + np.cos(np.pi * frac)))  # warm-up, then cosine over the budget
             for g in self.opt.param_groups:
                 g["lr"] = lr
             batch = self._tensors(self.train_sampler.batch(self.rng, args.batch))

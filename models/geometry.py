@@ -448,6 +448,22 @@ def surface_box(
     return center, a, half
 
 
+
+def box_symmetries() -> np.ndarray:
+    """(24, 3, 3) proper rotations mapping an axis-aligned box frame onto itself (signed axis
+    permutations with det +1). A box ``(center, axes, half)`` equals ``(center, axes @ S,
+    |S.T @ half|)`` for each S (same corners, reordered)."""
+    out = []
+    for perm in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
+        for bits in range(8):
+            m = np.zeros((3, 3))
+            for i, p in enumerate(perm):
+                m[p, i] = -1.0 if bits >> i & 1 else 1.0
+            if np.linalg.det(m) > 0:
+                out.append(m)
+    return np.stack(out)
+
+
 # --------------------------------------------------------------------------- SE(3)
 
 

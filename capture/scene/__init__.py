@@ -1,0 +1,1 @@
+"""The built-in synthetic scene: puppet motions, procedural textures, a small renderer."""

@@ -1,0 +1,247 @@
+"""A small z-buffered renderer for the synthetic scene (numpy + OpenCV, one core).
+
+Static background (table with checkerboard, back wall) is ray-cast once per camera, 3x3
+supersampled; per frame the visible faces of each part's box are warped from their textures
+with a homography into their image bounding box, z-tested against the depth buffer with the
+face's exact per-pixel depth (1/Z is affine in pixel coordinates on a plane) and written with
+Lambert shading; an optional hand-like occluder is drawn last.
+
+Pixel convention: pixel (x, y) has its centre at integer coordinates (OpenCV). Depth: float32
+metres along the camera Z axis.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from capture.board import WORLD_FROM_BOARD, Checkerboard
+from capture.scene.textures import table_albedo, wall_albedo
+from capture.types import CameraIntrinsics
+from models.geometry import BOX_CORNER_SIGNS, invert_transform, project_points, transform_points
+
+#: Faces closer than this to the camera plane are not drawn (metres).
+NEAR_M = 0.02
+#: Direction towards the light in the world (unit), from above, front-left.
+LIGHT_WORLD = np.array([-0.35, 0.85, 0.4]) / np.linalg.norm([-0.35, 0.85, 0.4])
+AMBIENT = 0.5
+
+
+def box_faces() -> list[tuple[int, int, np.ndarray]]:
+    """The 6 faces as (axis a, sign s, corner indices (4,)): corners in the order
+    (s_b, s_c) = (-,-), (+,-), (+,+), (-,+) over the two other axes b = (a+1)%3, c = (a+2)%3."""
+    faces = []
+    for a in range(3):
+        b, c = (a + 1) % 3, (a + 2) % 3
+        for s in (-1, 1):
+            idx = []
+            for sb, sc in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                sign = np.zeros(3)
+                sign[a], sign[b], sign[c] = s, sb, sc
+                idx.append(int(np.flatnonzero(np.all(BOX_CORNER_SIGNS == sign, axis=1))[0]))
+            faces.append((a, s, np.array(idx)))
+    return faces
+
+
+_FACES = box_faces()
+
+
+def _pixel_rays(intr: CameraIntrinsics, ss: int) -> np.ndarray:
+    """(H*ss, W*ss, 3) float32 camera rays (z = 1) through supersample centres."""
+    u = (np.arange(intr.width * ss, dtype=np.float32) + 0.5) / ss - 0.5
+    v = (np.arange(intr.height * ss, dtype=np.float32) + 0.5) / ss - 0.5
+    x = (u - intr.cx) / intr.fx
+    y = (v - intr.cy) / intr.fy
+    rays = np.empty((len(v), len(u), 3), dtype=np.float32)
+    rays[..., 0] = x[None, :]
+    rays[..., 1] = y[:, None]
+    rays[..., 2] = 1.0
+    return rays
+
+
+def render_background(intr: CameraIntrinsics, world_from_camera: np.ndarray, board: Checkerboard,
+                      wall_z: float = -1.2, ss: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Table (y = 0) with the checkerboard on it, and a back wall at world z = ``wall_z``.
+
+    Returns image (H, W, 3) uint8 BGR (ss x ss supersampled, ss odd) and depth (H, W) float32
+    metres at pixel centres.
+    """
+    if ss < 1 or ss % 2 == 0:
+        raise ValueError(f"render_background: supersampling must be odd, got {ss}")
+    wfc = world_from_camera.astype(np.float32)
+    rays = _pixel_rays(intr, ss) @ wfc[:3, :3].T  # world directions; camera depth = ray param
+    eye = wfc[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_ground = np.where(rays[..., 1] < -1e-6, -eye[1] / rays[..., 1], np.inf)
+        s_wall = np.where(rays[..., 2] < -1e-6, (wall_z - eye[2]) / rays[..., 2], np.inf)
+    s = np.minimum(s_ground, s_wall)
+    s = np.where(np.isfinite(s), s, 20.0).astype(np.float32)
+    p = eye + rays * s[..., None]
+    on_ground = s_ground <= s_wall
+    col = np.where(on_ground[..., None], table_albedo(p[..., 0], p[..., 2]),
+                   wall_albedo(p[..., 0], p[..., 1]))
+    board_from_world = invert_transform(WORLD_FROM_BOARD).astype(np.float32)
+    pb = p @ board_from_world[:3, :3].T + board_from_world[:3, 3]
+    refl = board.shade(pb[..., 0], pb[..., 1])
+    paper = on_ground & np.isfinite(refl)
+    col = np.where(paper[..., None], (np.nan_to_num(refl) * 245.0)[..., None], col)
+    light = np.where(on_ground, AMBIENT + (1 - AMBIENT) * LIGHT_WORLD[1],
+                     AMBIENT + (1 - AMBIENT) * max(LIGHT_WORLD[2], 0.0))
+    img = np.clip(col * light[..., None], 0, 255).astype(np.float32)
+    img = cv2.resize(img, (intr.width, intr.height), interpolation=cv2.INTER_AREA)
+    depth = s[ss // 2 :: ss, ss // 2 :: ss]  # the centre sample of each pixel
+    return img.round().astype(np.uint8), depth.astype(np.float32)
+
+
+def render_board_view(intr: CameraIntrinsics, camera_from_board: np.ndarray, board: Checkerboard,
+                      background: int = 110, ss: int = 3) -> np.ndarray:
+    """A board alone in front of a flat grey background (for calibration tests).
+
+    camera_from_board: (4, 4). Returns (H, W, 3) uint8 BGR, ss x ss supersampled.
+    """
+    bfc = invert_transform(camera_from_board).astype(np.float32)
+    rays = _pixel_rays(intr, ss) @ bfc[:3, :3].T
+    o = bfc[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = -o[2] / rays[..., 2]
+    p = o + rays * s[..., None]
+    refl = board.shade(p[..., 0], p[..., 1])
+    ok = (s > 0) & np.isfinite(refl)
+    grey = np.where(ok, np.nan_to_num(refl) * 235.0 + 10.0, float(background)).astype(np.float32)
+    grey = cv2.resize(grey, (intr.width, intr.height), interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(grey.round().astype(np.uint8), cv2.COLOR_GRAY2BGR)
+
+
+class BoxRenderer:
+    """Draws textured boxes into colour/depth/label buffers with a z-test.
+
+    intr: the camera; half_extents: (K, 3) metres; textures: K lists of 6 face textures in
+    :func:`box_faces` order; light_cam: (3,) unit direction towards the light, camera frame.
+    """
+
+    def __init__(self, intr: CameraIntrinsics, half_extents: np.ndarray,
+                 textures: list[list[np.ndarray]], light_cam: np.ndarray) -> None:
+        self.intr = intr
+        self.k_matrix = intr.matrix
+        self.k_inv = np.linalg.inv(self.k_matrix)
+        self.half = np.asarray(half_extents, dtype=np.float64)
+        self.local_corners = BOX_CORNER_SIGNS[None] * self.half[:, None, :]  # (K, 8, 3)
+        self.textures = textures
+        self.light_cam = np.asarray(light_cam, dtype=np.float64)
+        self._u = np.arange(intr.width, dtype=np.float32)
+        self._v = np.arange(intr.height, dtype=np.float32)
+        self._tex_quads = [
+            [np.array([[-0.5, -0.5], [t.shape[1] - 0.5, -0.5], [t.shape[1] - 0.5, t.shape[0] - 0.5],
+                       [-0.5, t.shape[0] - 0.5]], dtype=np.float32) for t in part]
+            for part in textures
+        ]
+        self._img_rect = np.array([[-0.5, -0.5], [intr.width - 0.5, -0.5],
+                                   [intr.width - 0.5, intr.height - 0.5],
+                                   [-0.5, intr.height - 0.5]], dtype=np.float32)
+
+    def draw(self, image: np.ndarray, depth: np.ndarray, labels: np.ndarray,
+             camera_from_part: np.ndarray) -> np.ndarray:
+        """Draw all parts in place. camera_from_part: (K, 4, 4). image (H, W, 3) uint8, depth
+        (H, W) float32 (z-buffer, pre-filled with the background), labels (H, W) uint8 (part k
+        -> k + 1). Returns (K,) float64 silhouette areas in pixels (front faces, clipped to the
+        image), as if each part were alone in the scene."""
+        k_parts = len(camera_from_part)
+        silhouette = np.zeros(k_parts)
+        h_img, w_img = depth.shape
+        for k in range(k_parts):
+            corners = transform_points(camera_from_part[k], self.local_corners[k])  # (8, 3) cam
+            if np.any(corners[:, 2] < NEAR_M):
+                continue
+            uv = project_points(self.k_matrix, corners)  # (8, 2)
+            rot = camera_from_part[k][:3, :3]
+            for f, (a, s, idx) in enumerate(_FACES):
+                normal = rot[:, a] * s
+                p0 = corners[idx[0]]
+                if float(normal @ corners[idx].mean(0)) >= 0.0:
+                    continue  # back face
+                quad = uv[idx].astype(np.float32)
+                area, _ = cv2.intersectConvexConvex(quad, self._img_rect)
+                silhouette[k] += area
+                x0 = max(int(np.floor(quad[:, 0].min())), 0)
+                y0 = max(int(np.floor(quad[:, 1].min())), 0)
+                x1 = min(int(np.ceil(quad[:, 0].max())) + 1, w_img)
+                y1 = min(int(np.ceil(quad[:, 1].max())) + 1, h_img)
+                if x1 <= x0 or y1 <= y0:
+                    continue
+                w, h = x1 - x0, y1 - y0
+                local = quad - np.array([x0, y0], dtype=np.float32)
+                tex = self.textures[k][f]
+                hom = cv2.getPerspectiveTransform(self._tex_quads[k][f], local)
+                warped = cv2.warpPerspective(tex, hom, (w, h), flags=cv2.INTER_LINEAR,
+                                             borderMode=cv2.BORDER_REPLICATE)
+                inside = self._inside(quad, x0, x1, y0, y1)
+                # plane n.X = d  ->  1/Z = (n . K^-1 [u, v, 1]) / d, affine in (u, v)
+                coef = (normal @ self.k_inv) / float(normal @ p0)
+                inv_z = (coef[0] * self._u[None, x0:x1] + coef[1] * self._v[y0:y1, None]
+                         + coef[2]).astype(np.float32)
+                with np.errstate(divide="ignore"):
+                    z = 1.0 / inv_z
+                d_roi = depth[y0:y1, x0:x1]
+                sel = inside & (z < d_roi) & (z > NEAR_M)
+                shade = AMBIENT + (1 - AMBIENT) * max(float(normal @ self.light_cam), 0.0)
+                warped = cv2.convertScaleAbs(warped, alpha=shade)
+                np.copyto(image[y0:y1, x0:x1], warped, where=sel[..., None])
+                np.copyto(d_roi, z, where=sel)
+                labels[y0:y1, x0:x1][sel] = k + 1
+        return silhouette
+
+
+    def _inside(self, quad: np.ndarray, x0: int, x1: int, y0: int, y1: int) -> np.ndarray:
+        """(y1-y0, x1-x0) bool: pixel centres inside the convex quad (4, 2), edges included on
+        the top-left side only so that faces sharing an edge do not both claim it."""
+        u = self._u[None, x0:x1]
+        v = self._v[y0:y1, None]
+        q = quad.astype(np.float64)
+        e = np.roll(q, -1, axis=0) - q  # (4, 2) edge vectors
+        area2 = float(np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1]))
+        sgn = 1.0 if area2 > 0 else -1.0
+        out = np.ones((y1 - y0, x1 - x0), dtype=bool)
+        for i in range(4):
+            # cross(e_i, p - q_i) * sgn >= 0 means p is on the inner side of edge i
+            ex, ey = e[i] * sgn
+            f = ex * (v - q[i, 1]) - ey * (u - q[i, 0])
+            top_left = (ey < 0) or (ey == 0 and ex > 0)
+            out &= (f >= 0) if top_left else (f > 0)
+        return out
+
+
+def draw_hand(image: np.ndarray, depth: np.ndarray, labels: np.ndarray, skin: np.ndarray,
+              k_matrix: np.ndarray, palm_cam: np.ndarray, radius_m: float,
+              arm_dir: tuple[float, float]) -> np.ndarray:
+    """Draw a hand-like occluder (palm ellipse, four fingers, forearm to the image edge).
+
+    palm_cam: (3,) palm centre in the camera frame (metres); radius_m: palm radius; arm_dir:
+    image direction (dx, dy) from the palm towards the forearm. Drawn at the palm's depth where
+    it is nearer than the z-buffer; sets labels there to 0. Returns the (H, W) bool mask of
+    pixels it covers.
+    """
+    h_img, w_img = depth.shape
+    mask = np.zeros((h_img, w_img), dtype=np.uint8)
+    z = float(palm_cam[2])
+    if z < NEAR_M:
+        return mask.astype(bool)
+    c = project_points(k_matrix, palm_cam)
+    r = k_matrix[0, 0] * radius_m / z
+    d = np.asarray(arm_dir, dtype=np.float64)
+    d = d / max(np.linalg.norm(d), 1e-9)
+    angle = float(np.degrees(np.arctan2(d[1], d[0])))
+    ci = (int(round(c[0] * 16)), int(round(c[1] * 16)))
+    cv2.ellipse(mask, ci, (int(r * 16), int(r * 0.8 * 16)), angle, 0, 360, 1, -1, cv2.LINE_8, 4)
+    far = c + d * (w_img + h_img)
+    cv2.line(mask, (int(c[0]), int(c[1])), (int(far[0]), int(far[1])), 1, max(2, int(1.3 * r)))
+    n = np.array([-d[1], d[0]])
+    for i, off in enumerate((-0.6, -0.2, 0.2, 0.6)):
+        base = c - d * 0.7 * r + n * off * r
+        tip = base - d * (0.9 + 0.25 * (i in (1, 2))) * r
+        cv2.line(mask, (int(base[0]), int(base[1])), (int(tip[0]), int(tip[1])), 1,
+                 max(2, int(0.35 * r)))
+    sel = (mask > 0) & (depth > z)
+    np.copyto(image, skin, where=sel[..., None])
+    depth[sel] = z
+    labels[sel] = 0
+    return sel
