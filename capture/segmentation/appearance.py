@@ -1,0 +1,398 @@
+"""The default segmenter: colour models + optical-flow propagation + seeded watershed.
+
+Per frame, on a downscaled copy (long side ``work_side`` px):
+
+1. the previous labels are warped into this frame by dense DIS optical flow (backward flow, so
+   every pixel of this frame looks up where it came from);
+2. each part's colour model (a smoothed 3D Lab histogram, seeded at the clicks) and a background
+   model give a per-pixel likelihood ratio;
+3. markers: the eroded warped mask of each part where its colour agrees, plus the tracked points
+   ("hints"); background wherever the pixel is far from every warped part or its colour is much
+   likelier background (a hand passing in front is cut out rather than absorbed);
+4. where the pipeline passes each part's projected 3D box (its last pose), pixels inside it
+   whose colour clearly says "this part" are part markers too: a region an occluder cut off
+   is taken back once uncovered;
+5. seeded watershed resolves the band in between; the result is upsampled (nearest).
+
+Colour models adapt slowly (background fast, parts slow) so that lighting drift and a new
+occluder's colour are learnt. A part whose mask vanished is looked for again around where it
+was last seen, by colour. Prompting seeds a part's colour model from a disk around its clicks
+against the frame border, takes the connected region that model and a Lab flood-fill agree on,
+and splits regions that touch between parts by watershed from the clicks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+_BG = 255  # watershed marker of the background
+_NBINS = 8 * 16 * 16  # L: 8 bins over [0, 256); a, b: 16 bins over [64, 192) (clipped)
+
+
+@dataclass
+class AppearanceConfig:
+    """Defaults, with the reason for each value."""
+
+    work_side: int = 240  # px, long side of the working crop: ~2 ms watershed at 240x180
+    seed_radius: float = 0.025  # of the long side: colour sample disk around a click
+    flood_tol: int = 10  # Lab units, fixed range: a uniform region around the click
+    max_fill_frac: float = 0.3  # a prompt region larger than this share of the image leaked
+    band_px: int = 3  # work px a mask may grow or shrink per frame (motion left after flow)
+    fg_ratio: float = 0.5  # colour likelihood ratio to keep a warped pixel as a sure part marker
+    grow_post: float = 0.7  # colour posterior (vs other parts and background) for a pixel next
+    # to a part to join it outright
+    rival_frac: float = 0.5  # a part's pixel must be at least this x as likely as the best part
+    outline_margin: float = 0.12  # of the projected box's diagonal: how far a mask may extend
+    # past its box (box error and a frame of motion)
+    join_ratio: float = 0.6  # a pixel new to every part needs at least this ratio to join one
+    bg_ratio: float = 0.12  # below this (colour says background) a pixel becomes background
+    bg_rate: float = 0.1  # background model update rate per frame (new occluders, lighting)
+    fg_rate: float = 0.02  # part model update rate per frame (slow: must not learn an occluder)
+    fg_anchor: float = 0.5  # share of each update that is the prompt-time model (no drift onto
+    # look-alike background a leak brought in)
+    reacquire_px: int = 10  # work px around a vanished part's last region to look for it
+    seed_disks: bool = False  # click markers are disks (seed_radius) within the part's region
+    neg_weight: float = 0.3  # share of the background model kept on the negative clicks' colours
+    min_support: float = 1e-4  # colour density below which a part has never seen that colour
+    # (a novel colour -- a hand entering -- is background, not "as likely part as background")
+    roi_margin: float = 0.3  # of the masks' box size: room for one frame of motion and growth
+    roi_min_px: int = 24  # px, the margin's floor (small or thin objects)
+    prompt_grow: float = 0.15  # of the image's long side around the clicks on a prompt
+
+
+def _colour_index(small_bgr: np.ndarray) -> np.ndarray:
+    """(h, w, 3) uint8 BGR -> (h, w) int32 bin of the 8x16x16 Lab histogram."""
+    lab = cv2.cvtColor(small_bgr, cv2.COLOR_BGR2Lab)
+    lq = lab[..., 0] >> 5
+    aq = np.clip((lab[..., 1].astype(np.int16) - 64) >> 3, 0, 15)
+    bq = np.clip((lab[..., 2].astype(np.int16) - 64) >> 3, 0, 15)
+    return (lq.astype(np.int32) << 8) | (aq.astype(np.int32) << 4) | bq.astype(np.int32)
+
+
+def _histogram(idx: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Smoothed, normalised colour density over the pixels of mask. -> (_NBINS,) float32."""
+    h = np.bincount(idx[mask], minlength=_NBINS).astype(np.float32).reshape(8, 16, 16)
+    for ax in range(3):  # [1, 2, 1] / 4 along each axis: neighbouring colours are likely too
+        p = np.pad(h, [(1, 1) if a == ax else (0, 0) for a in range(3)], mode="edge")
+        sl = [slice(None)] * 3
+        lo, mid, hi = list(sl), list(sl), list(sl)
+        lo[ax], mid[ax], hi[ax] = slice(0, -2), slice(1, -1), slice(2, None)
+        h = 0.25 * p[tuple(lo)] + 0.5 * p[tuple(mid)] + 0.25 * p[tuple(hi)]
+    h = h.ravel() + 1e-3 * max(float(h.sum()), 1.0) / _NBINS  # floor: unseen colours not impossible
+    return (h / h.sum()).astype(np.float32)
+
+
+class AppearanceSegmenter:
+    """Classical real-time segmenter (module docstring); :class:`capture.segmentation.Segmenter`.
+
+    Works on a region of interest: the previous masks' bounding box grown by ``roi_margin``
+    (or the clicks' box on a prompt), downscaled so its long side is at most ``work_side`` --
+    small objects keep their full resolution, large ones cost no more than ``work_side``.
+    """
+
+    def __init__(self, config: AppearanceConfig | None = None) -> None:
+        self.cfg = config or AppearanceConfig()
+        self.fg: dict[int, np.ndarray] = {}  # part -> colour density (_NBINS,)
+        self.fg0: dict[int, np.ndarray] = {}  # part -> its colour density at the prompt
+        self.bg: np.ndarray | None = None
+        self.neg: np.ndarray | None = None  # colour density at the negative (bg) clicks
+        self.labels: np.ndarray | None = None  # (H, W) uint8, full resolution
+        self.gray: np.ndarray | None = None  # (H, W) uint8 previous frame
+        self.last_region: dict[int, np.ndarray] = {}  # part -> last non-empty (H, W) bool mask
+        self.dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
+        self._k3 = np.ones((3, 3), np.uint8)
+
+    # ------------------------------------------------------------------ helpers
+
+    def _roi(self, shape: tuple[int, int], boxes: list[tuple[float, float, float, float]]
+             ) -> tuple[int, int, int, int]:
+        """(x0, y0, x1, y1) around boxes (x0, y0, x1, y1), grown by the margin, clipped."""
+        h, w = shape
+        if not boxes:
+            return 0, 0, w, h
+        x0 = min(b[0] for b in boxes)
+        y0 = min(b[1] for b in boxes)
+        x1 = max(b[2] for b in boxes)
+        y1 = max(b[3] for b in boxes)
+        m = max(self.cfg.roi_min_px, self.cfg.roi_margin * max(x1 - x0, y1 - y0))
+        return (int(max(0, x0 - m)), int(max(0, y0 - m)), int(min(w, x1 + m + 1)),
+                int(min(h, y1 + m + 1)))
+
+    def _crop(self, img: np.ndarray, roi: tuple[int, int, int, int], s: float,
+              nearest: bool = False) -> np.ndarray:
+        x0, y0, x1, y1 = roi
+        c = img[y0:y1, x0:x1]
+        if s >= 1:
+            return np.ascontiguousarray(c)
+        size = (max(8, round((x1 - x0) * s)), max(8, round((y1 - y0) * s)))
+        return cv2.resize(c, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
+
+    def _scale(self, roi: tuple[int, int, int, int]) -> float:
+        return min(1.0, self.cfg.work_side / max(roi[2] - roi[0], roi[3] - roi[1]))
+
+    def _warp(self, gray_small: np.ndarray, roi: tuple[int, int, int, int], s: float
+              ) -> np.ndarray:
+        """Previous labels moved into this frame (crop) by backward DIS flow. -> (h, w) uint8."""
+        if self.labels is None or self.gray is None:
+            return np.zeros(gray_small.shape, np.uint8)
+        prev = self._crop(self.gray, roi, s)
+        lab = self._crop(self.labels, roi, s, nearest=True)
+        if prev.shape != gray_small.shape:
+            return lab
+        # backward flow: cur(x) ~ prev(x + flow(x))
+        flow = self.dis.calc(np.ascontiguousarray(gray_small), np.ascontiguousarray(prev), None)
+        h, w = gray_small.shape
+        gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        return cv2.remap(lab, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_NEAREST,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def _finish(self, image: np.ndarray, small: np.ndarray, markers: np.ndarray,
+                idx: np.ndarray, roi: tuple[int, int, int, int], learn_fg: float,
+                best: np.ndarray | None = None) -> np.ndarray:
+        cv2.watershed(cv2.medianBlur(small, 5), markers)  # blur: texture is not a part boundary
+        lab = markers.copy()
+        lab[(lab == _BG) | (lab < 0)] = 0
+        lab = lab.astype(np.uint8)
+        edge = markers < 0  # watershed ridges: give them the neighbouring part label
+        if edge.any():
+            lab[edge] = cv2.dilate(lab, self._k3)[edge]
+        self._learn(idx, lab, learn_fg, best)
+        h, w = image.shape[:2]
+        x0, y0, x1, y1 = roi
+        full = np.zeros((h, w), np.uint8)
+        full[y0:y1, x0:x1] = cv2.resize(lab, (x1 - x0, y1 - y0), interpolation=cv2.INTER_NEAREST)
+        self.labels = full
+        self.gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        for k in self.fg:
+            m = full == k + 1
+            if m.any():
+                self.last_region[k] = m
+        return full
+
+    def _learn(self, idx: np.ndarray, lab: np.ndarray, rate: float,
+               best: np.ndarray | None) -> None:
+        """Adapt the colour models. The background learns only pixels well away from the parts
+        that no part model claims: a part region cut off for a moment (an occluder passing)
+        must not become background colour, or it could never be regrown."""
+        union = cv2.dilate((lab > 0).astype(np.uint8), self._k3,
+                           iterations=2 + 2 * self.cfg.band_px) > 0
+        learn = ~union if best is None else ~union & (best < 0.5)
+        if learn.sum() < 50:
+            learn = ~union
+        bg = _histogram(idx, learn)
+        r = self.cfg.bg_rate
+        self.bg = bg if self.bg is None else (1 - r) * self.bg + r * bg
+        if self.neg is not None:  # colours the user said are not the object stay background
+            self.bg = (1 - self.cfg.neg_weight) * self.bg + self.cfg.neg_weight * self.neg
+        if rate <= 0:
+            return
+        for k in self.fg:
+            core = cv2.erode((lab == k + 1).astype(np.uint8), self._k3) > 0
+            if core.sum() > 20:
+                a = self.cfg.fg_anchor  # part of the model stays the clicked colours
+                self.fg[k] = (1 - rate) * self.fg[k] + rate * (
+                    a * self.fg0[k] + (1 - a) * _histogram(idx, core))
+
+    def _label_boxes(self, labels: np.ndarray | None) -> list[tuple[float, float, float, float]]:
+        if labels is None or not labels.any():
+            return []
+        x, y, w, h = cv2.boundingRect((labels > 0).astype(np.uint8))
+        return [(x, y, x + w - 1, y + h - 1)]
+
+    # ------------------------------------------------------------------ prompting
+
+    def _seed_region(self, small: np.ndarray, idx: np.ndarray, pts: np.ndarray,
+                     border_hist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Region around clicks pts (M, 2) work px -> ((h, w) bool region, colour density)."""
+        h, w = idx.shape
+        r = max(2, round(self.cfg.seed_radius * max(h, w)))
+        disk = np.zeros((h, w), np.uint8)
+        for x, y in pts:
+            cv2.circle(disk, (round(x), round(y)), r, 1, -1)
+        fg = _histogram(idx, disk > 0)
+        pk = fg[idx]
+        by_colour = (pk / (pk + border_hist[idx] + 1e-12) > 0.5) & (pk > self.cfg.min_support)
+        lab = cv2.GaussianBlur(cv2.cvtColor(small, cv2.COLOR_BGR2Lab), (3, 3), 0)
+        flood = np.zeros((h + 2, w + 2), np.uint8)
+        tol = (self.cfg.flood_tol,) * 3
+        for x, y in pts:
+            seed = (int(np.clip(round(x), 0, w - 1)), int(np.clip(round(y), 0, h - 1)))
+            cv2.floodFill(lab, flood, seed, 0, tol, tol,
+                          4 | cv2.FLOODFILL_MASK_ONLY | cv2.FLOODFILL_FIXED_RANGE | (1 << 8))
+        cand = (by_colour | (flood[1:-1, 1:-1] > 0) | (disk > 0)).astype(np.uint8)
+        cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, self._k3)
+        cand |= disk
+        _, comp = cv2.connectedComponents(cand, connectivity=4)
+        ids = {int(comp[int(np.clip(round(y), 0, h - 1)), int(np.clip(round(x), 0, w - 1))])
+               for x, y in pts}
+        region = np.isin(comp, [i for i in ids if i > 0])
+        if region.mean() > self.cfg.max_fill_frac:  # leaked into a same-coloured background
+            region = (flood[1:-1, 1:-1] > 0) | (disk > 0)
+            if region.mean() > self.cfg.max_fill_frac:
+                region = disk > 0
+        return region, fg
+
+    def prompt(self, image: np.ndarray, seeds: dict[int, np.ndarray],
+               background: np.ndarray | None = None) -> np.ndarray:
+        h_full, w_full = image.shape[:2]
+        boxes = self._label_boxes(self.labels)
+        for pts in list(seeds.values()) + ([] if background is None else [background]):
+            p = np.asarray(pts, np.float64).reshape(-1, 2)
+            grow = self.cfg.prompt_grow * max(h_full, w_full)
+            boxes.append((p[:, 0].min() - grow, p[:, 1].min() - grow,
+                          p[:, 0].max() + grow, p[:, 1].max() + grow))
+        roi = self._roi((h_full, w_full), boxes)
+        s = self._scale(roi)
+        small = self._crop(image, roi, s)
+        idx = _colour_index(small)
+        gray = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+        h, w = idx.shape
+        warped = self._warp(gray, roi, s)
+        b = max(2, round(0.05 * max(h, w)))
+        border = np.ones((h, w), bool)
+        border[b:-b, b:-b] = False
+        border_hist = _histogram(idx, border)
+        markers = np.zeros((h, w), np.int32)
+        union = np.zeros((h, w), bool)
+        for k in list(self.fg):  # parts kept as they are: their eroded propagated masks
+            if k in seeds:
+                continue
+            m = warped == k + 1
+            union |= m
+            markers[cv2.erode(m.astype(np.uint8), self._k3) > 0] = k + 1
+        clicks = {k: (np.asarray(p, np.float64).reshape(-1, 2) - roi[:2]) * s
+                  for k, p in seeds.items()}
+        r_seed = max(2, round(self.cfg.seed_radius * max(h, w)))
+        neg = np.zeros((h, w), np.uint8)  # disks around the negative clicks
+        neg_pts = np.zeros((0, 2))
+        neg_region, neg_hist = np.zeros((h, w), bool), None
+        if background is not None and len(background):
+            neg_pts = (np.asarray(background, np.float64).reshape(-1, 2) - roi[:2]) * s
+            for x, y in neg_pts:
+                cv2.circle(neg, (round(x), round(y)), r_seed, 1, -1)
+            neg_region, neg_hist = self._seed_region(small, idx, neg_pts, border_hist)
+            self.neg = neg_hist
+        seeded = {k: self._seed_region(small, idx, p, border_hist) for k, p in clicks.items()}
+        regions = {}
+        gy, gx = np.mgrid[0:h, 0:w]
+
+        def overlap(a: np.ndarray, b: np.ndarray) -> float:  # Bhattacharyya coefficient
+            return float(np.sum(np.sqrt(a * b)))
+
+        for k, p in clicks.items():
+            region, fg = seeded[k]
+            region &= neg == 0
+            # same-coloured parts (a teddy's head and arms: colour overlap > 0.3) share one
+            # colour region: each keeps the part of it nearer its own clicks than the others';
+            # a negative click of another colour removes its whole region, of the same colour
+            # only its share by distance
+            near = [clicks[j] for j in clicks if j != k and overlap(fg, seeded[j][1]) > 0.3]
+            if neg_hist is not None:
+                if overlap(fg, neg_hist) > 0.3:
+                    near.append(neg_pts)
+                else:
+                    region &= ~neg_region
+            if near:
+                q = np.concatenate(near)
+                d_own = np.min(np.hypot(gx[..., None] - p[:, 0], gy[..., None] - p[:, 1]), -1)
+                d_oth = np.min(np.hypot(gx[..., None] - q[:, 0], gy[..., None] - q[:, 1]), -1)
+                reach = 1.5 * float(np.min(np.hypot(p[:, None, 0] - q[None, :, 0],
+                                                    p[:, None, 1] - q[None, :, 1])))
+                region &= (d_own <= d_oth * 1.5) & (d_own <= max(reach, 3 * r_seed))
+            self.fg[k] = self.fg0[k] = fg
+            union |= region
+            regions[k] = region
+        markers[(cv2.dilate(union.astype(np.uint8), self._k3, iterations=2) == 0) | (neg > 0)] = _BG
+        for k, p in clicks.items():  # clicks win over everything else: a disk in its region
+            disk = np.zeros((h, w), np.uint8)
+            for x, y in p:
+                cv2.circle(disk, (round(x), round(y)), r_seed, 1, -1)
+            core = (disk > 0) & regions[k]
+            for x, y in p:
+                cv2.circle(markers, (round(x), round(y)), 2, k + 1, -1)
+            if self.cfg.seed_disks:
+                markers[core] = k + 1
+        self.bg = None  # re-learnt from this frame's background
+        return self._finish(image, small, markers, idx, roi, learn_fg=0.0)
+
+    # ------------------------------------------------------------------ tracking frames
+
+    def update(self, image: np.ndarray, hints: dict[int, np.ndarray],
+               outlines: dict[int, np.ndarray] | None = None) -> np.ndarray:
+        if not self.fg or self.bg is None:
+            raise RuntimeError("segmenter.update() before prompt(): click the parts first")
+        c = self.cfg
+        boxes = self._label_boxes(self.labels)
+        for k in self.fg:  # vanished parts: look around where they were last seen
+            if k in self.last_region and not (self.labels == k + 1).any():
+                boxes += self._label_boxes(self.last_region[k])
+        roi = self._roi(image.shape[:2], boxes)
+        s = self._scale(roi)
+        small = self._crop(image, roi, s)
+        idx = _colour_index(small)
+        gray = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+        h, w = idx.shape
+        warped = self._warp(gray, roi, s)
+        markers = np.zeros((h, w), np.int32)
+        union = warped > 0
+        parts = sorted(self.fg)
+        like = np.stack([self.fg[k][idx] for k in parts])  # (K, h, w) colour densities
+        p_bg = self.bg[idx]
+        ratio = like / (like + p_bg + 1e-12)  # each part against the background
+        post = like / (like.sum(axis=0) + p_bg + 1e-12)  # each part against everything
+        ratio[like < c.min_support] = 0.0  # colours no part has shown are not part colours
+        best = ratio.max(axis=0)
+        limit: dict[int, np.ndarray] = {}  # part -> (h, w) bool: where its box allows it
+        plausible = post >= c.rival_frac * post.max(axis=0)  # (K, h, w): no other part is much
+        # likelier (parts of one colour, e.g. a teddy's head and arms, stay plausible for all)
+        for i, k in enumerate(parts):
+            m = (warped == k + 1).astype(np.uint8)
+            core = (cv2.erode(m, self._k3) > 0) & (ratio[i] > c.fg_ratio) & plausible[i]
+            if core.any():  # grow into the band where the colour clearly says "this part"
+                near = cv2.dilate(core.astype(np.uint8), self._k3, iterations=c.band_px) > 0
+                core |= near & (post[i] > c.grow_post) & ((warped == 0) | (warped == k + 1))
+            if outlines is not None and k in outlines:
+                poly = np.zeros((h, w), np.uint8)
+                cv2.fillConvexPoly(poly, np.round((outlines[k] - roi[:2]) * s).astype(np.int32), 1)
+                # the part cannot be far outside where its 3D box projects: a hard limit on
+                # leaks into look-alike background (a navy shirt into dark trousers)
+                x0, y0, bw, bh = cv2.boundingRect(poly)
+                grow = int(round(c.outline_margin * np.hypot(bw, bh))) + 2
+                allowed = cv2.dilate(poly, cv2.getStructuringElement(
+                    cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))) > 0
+                core &= allowed
+                limit[k] = allowed
+                if core.any():
+                    # where the box projects and the colour says "this part": regions uncovered
+                    # again after an occluder cut them off from the rest of the part
+                    core |= ((poly > 0) & (post[i] > c.grow_post) & (ratio[i] > c.fg_ratio)
+                             & ((warped == 0) | (warped == k + 1)))
+            if not core.any() and k in self.last_region:  # vanished: look where it was
+                last = self._crop(self.last_region[k].astype(np.uint8), roi, s, nearest=True)
+                near = cv2.dilate(last, self._k3, iterations=c.reacquire_px) > 0
+                core = near & ~union & (post[i] > c.grow_post)
+                if core.sum() < 0.2 * max(int(last.sum()), 1):
+                    core[:] = False
+                union |= core
+            markers[core] = k + 1
+            pts = np.asarray(hints.get(k, np.zeros((0, 2))), np.float64).reshape(-1, 2)
+            if len(pts):  # tracks not on an occluder nor inside another part's propagated mask
+                pts = (pts - roi[:2]) * s
+                xi = np.rint(pts[:, 0]).astype(int)
+                yi = np.rint(pts[:, 1]).astype(int)
+                inside = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+                xi, yi = xi[inside], yi[inside]
+                ok = ((ratio[i][yi, xi] > c.bg_ratio) & plausible[i][yi, xi]
+                      & np.isin(warped[yi, xi], (0, k + 1)))
+                markers[yi[ok], xi[ok]] = k + 1
+        far = cv2.dilate(union.astype(np.uint8), self._k3, iterations=c.band_px) == 0
+        # a pixel the flow does not bring from a part joins one only if its colour says so
+        new_bg = ~union & (best < c.join_ratio)
+        outside = np.zeros((h, w), bool)
+        if limit and len(limit) == len(parts):  # every part has a box: nothing beyond them all
+            outside = ~np.logical_or.reduce(list(limit.values()))
+        markers[(far | (best < c.bg_ratio) | new_bg | outside) & (markers == 0)] = _BG
+        return self._finish(image, small, markers, idx, roi, learn_fg=c.fg_rate, best=best)
