@@ -83,7 +83,8 @@ def quantise_rows(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     w = np.asarray(w, np.float32)
     amax = np.abs(w).max(axis=1)  # (R,)
-    scale = np.where(amax > 0, amax / 127.0, 1.0).astype(np.float32)
+    scale = (amax.astype(np.float64) / 127.0).astype(np.float32)
+    scale = np.where(scale > 0, scale, np.float32(1.0))  # all-zero or subnormal rows
     q = np.clip(np.rint(w / scale[:, None]), -127, 127).astype(np.int8)
     return q, scale
 

@@ -31,24 +31,25 @@ class Command:
 
 
 COMMANDS: tuple[Command, ...] = (
-    Command(("demo",), "run the live graph on the built-in synthetic scene", pending_issue=7),
+    Command(("demo",), "run the live graph on the built-in synthetic scene", module="rt.demo"),
     Command(("live",), "run the live graph on a camera, file, RGB-D, WebRTC or synthetic source",
-            pending_issue=7),
+            module="rt.live"),
     Command(("process",), "replay a recording or video offline into boxes, BVH and a preview",
-            pending_issue=7),
+            module="rt.process"),
     Command(("data", "build"), "build the training dataset from mocap", "distill.data_build"),
     Command(("data", "show"), "render a clip's skeleton and proxy boxes", "distill.data_show"),
     Command(("train",), "train the box-conditioned diffusion teacher", "distill.train"),
     Command(("eval",), "evaluate a generator on the val split", "distill.evaluate"),
     Command(("distill",), "consistency-distil the teacher into a few-step student",
-            pending_issue=5),
+            "distill.consistency"),
     Command(("capture", "calibrate"), "calibrate intrinsics and ground from board photos",
             "capture.calibrate_cmd"),
     Command(("capture", "eval"), "capture accuracy on synthetic scenes", "capture.eval"),
     Command(("capture", "show"), "draw masks, tracks and boxes on a video", "capture.show"),
     Command(("bench", "latency"), "end-to-end latency of the live graph", pending_issue=9),
     Command(("bench", "offline"), "offline throughput on a 10 s clip", pending_issue=9),
-    Command(("bench", "generator"), "generator time and quality per step count", pending_issue=5),
+    Command(("bench", "generator"), "generator time and quality per step count",
+            "bench.generator"),
 )
 
 

@@ -1,0 +1,122 @@
+"""The standard live graph, and the command-line flags that shape it.
+
+::
+
+    capture --video--> track --boxes_cam--> box --boxes (20 fps)--> generator --skeleton--> publish
+                         |--tracks, masks                             (absent without a model)
+    record <-- video, masks, tracks, boxes_cam, boxes, skeleton, control      (when recording)
+
+Sockets (ipc in a private run dir, or tcp on 127.0.0.1 with ``--transport tcp``): one PUB
+per stream (``video.sock``, ``boxes_cam.sock``, ``tracks.sock``, ``masks.sock``,
+``boxes.sock``, ``skeleton.sock``), the supervisor's ``_stats.sock`` (PULL, stage reports)
+and ``_control.sock`` (XPUB, control to stages), and the UI control endpoint
+(``control-in.sock`` or ``--control``; see :mod:`rt.control`).
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from rt.config import GraphConfig, StageConfig, load_config
+
+
+def add_graph_arguments(p: argparse.ArgumentParser) -> None:
+    """Flags shared by ``live`` and ``demo``: transport, security, control, output."""
+    p.add_argument("--seconds", type=float, default=None,
+                   help="stop after this many seconds (default: until Ctrl-C or the source ends)")
+    p.add_argument("--config", help="graph configuration TOML (see rt/config.py); flags given "
+                   "on the command line override it")
+    p.add_argument("--transport", choices=("ipc", "tcp"), default=None,
+                   help="stage links: ipc (one machine, default) or tcp")
+    p.add_argument("--host", default=None,
+                   help="tcp: address to bind (default 127.0.0.1; others need --allow-remote)")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow binding addresses reachable from other machines")
+    p.add_argument("--curve-keys", metavar="DIR", default=None,
+                   help="encrypt and authenticate links with ZeroMQ CURVE keys kept in DIR "
+                   "(curve_keys.toml, created if missing; copy it to remote stages)")
+    p.add_argument("--control", metavar="ENDPOINT", default=None,
+                   help="UI control endpoint (ZeroMQ REQ/ROUTER, e.g. tcp://127.0.0.1:5590); "
+                   "default ipc://<run dir>/control-in.sock")
+    p.add_argument("--json", metavar="OUT", help="write the latency report as JSON to OUT")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--no-depth", action="store_true",
+                   help="ignore the source's depth (monocular capture)")
+    p.add_argument("--model-dir", default=None,
+                   help="generator model folder (default models/weights/generator)")
+    p.add_argument("--text", default=None, help="text prompt for the motion model")
+    p.add_argument("--window-delay", type=int, default=None, metavar="FRAMES",
+                   help="look-ahead of the capture's sliding box window in camera frames "
+                   "(default: capture.window's, 2 = 67 ms at 30 fps; 1 halves that latency "
+                   "but rejects fewer tracking spikes)")
+
+
+def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
+                    part_names: list[str], generator: bool, model_dir: str | None = None,
+                    record: dict[str, Any] | None = None, bvh: str | None = None,
+                    depth: bool = True, window_delay: int | None = None) -> list[StageConfig]:
+    track: dict[str, Any] = {"camera": camera, "part_names": part_names, "use_depth": depth}
+    if window_delay is not None:
+        track["window_delay"] = window_delay
+    stages = [
+        StageConfig("capture", "capture", {**source, "depth": depth, "realtime": True}),
+        StageConfig("track", "track", track),
+        StageConfig("box", "box", {"fps": 20.0}),
+    ]
+    if generator:
+        stages.append(StageConfig("generator", "generator",
+                                  {"model_dir": model_dir} if model_dir else {}))
+        stages.append(StageConfig("publish", "publish", {"bvh": bvh} if bvh else {}))
+    if record is not None:
+        stages.append(StageConfig("record", "record", record))
+    return stages
+
+
+def graph_config(args: argparse.Namespace, stages: list[StageConfig]) -> GraphConfig:
+    """The TOML config (if any) with the flags applied on top, and ``stages`` for every stage
+    the config does not define itself."""
+    cfg = load_config(args.config) if getattr(args, "config", None) else GraphConfig()
+    have = {s.name for s in cfg.stages}
+    cfg.stages = [*cfg.stages, *(s for s in stages if s.name not in have)]
+    for flag, attr in (("transport", "transport"), ("host", "host"),
+                       ("curve_keys", "curve_keys"), ("control", "control")):
+        value = getattr(args, flag, None)
+        if value:
+            setattr(cfg, attr, value)
+    if getattr(args, "allow_remote", False):
+        cfg.allow_remote = True
+    if getattr(args, "seconds", None) is not None:
+        cfg.seconds = float(args.seconds)
+    GraphConfig.__post_init__(cfg)
+    return cfg
+
+
+def print_summary(report: dict[str, Any], outputs: list[str], unavailable: dict[str, str],
+                  out=None) -> None:  # noqa: ANN001 - a text stream
+    """The human summary at exit: the headline latency line(s), fps, drops, restarts."""
+    import sys
+
+    out = out or sys.stdout
+    for name in outputs:
+        s = report.get(f"glass_to_{name}_ms")
+        if name in unavailable or s is None:
+            continue
+        print(f"glass-to-{name} ms: p50 {s['p50']:.1f} p95 {s['p95']:.1f} p99 {s['p99']:.1f} "
+              f"max {s['max']:.1f} (n={s['n']})", file=out)
+    for name, why in unavailable.items():
+        print(f"glass-to-{name} latency: unavailable ({why})", file=out)
+    stages = report.get("stages_ms", {})
+    if stages:
+        print("per stage ms (p50/p95): " + ", ".join(
+            f"{k} {v['p50']:.1f}/{v['p95']:.1f}" for k, v in stages.items() if v["n"]),
+            file=out)
+    fps = report.get("fps", {})
+    if fps:
+        print("fps: " + ", ".join(f"{k} {v:.1f}" for k, v in fps.items()), file=out)
+    drops = report.get("drops", {})
+    print("drops: " + (", ".join(f"{s} {d}" for s, d in drops.items() if d) or "none"),
+          file=out)
+    for ev in report.get("restarts", []):
+        print(f"restart: {ev['stage']} ({ev['reason']}): process {ev['respawn_ms']} ms, "
+              f"ready {ev['ready_ms']} ms, output resumed {ev['resume_ms']} ms", file=out)

@@ -1,0 +1,95 @@
+"""``dancingbox process RECORDING_OR_VIDEO``: the offline mode (as fast as the CPU allows).
+
+Input: a session recording (a folder of ``segment-*.dbrec``), a video file, an image folder,
+or an RGB-D folder (``--rgbd``). The frames go through the live stages' own code in one
+process (:func:`rt.offline.replay`), and ``--out`` receives ``boxes.npz``/``boxes.json``
+(20 fps), ``preview.mp4`` and, when a generator model exists, ``skeleton.bvh``.
+
+Clicks: ``--clicks`` (frame 0's pixels), or for a recording the clicks it recorded.
+``--json OUT`` writes throughput (fps), per-stage processing ms and the outputs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", help="a recording folder, a video file, an image folder, or an "
+                   "RGB-D folder (with --rgbd)")
+    p.add_argument("--clicks", default=None,
+                   help="part clicks on frame 0: 'head:120,80 body:150,200;160,210 "
+                   "[ground:x,y]' (required unless the recording holds clicks)")
+    p.add_argument("--out", default="out", help="output folder (default ./out)")
+    p.add_argument("--json", metavar="OUT", help="write the run's figures as JSON to OUT")
+    p.add_argument("--rgbd", action="store_true", help="the input is a dancingbox-rgbd folder")
+    p.add_argument("--no-depth", action="store_true", help="ignore depth (monocular)")
+    p.add_argument("--no-preview", action="store_true", help="do not write preview.mp4")
+    p.add_argument("--model-dir", default=None,
+                   help="generator model folder (default models/weights/generator)")
+
+
+def _recording_input(path: Path) -> tuple[list, dict[str, Any] | None, list[str], float,
+                                          dict[str, Any]]:
+    """(recorded clicks, camera, part names, fps, session.json)."""
+    from rt.messages import Click
+    from rt.recording import read_recording, read_session
+
+    session = read_session(path)
+    clicks = [r.message for r in read_recording(path)
+              if r.stream == "control" and isinstance(r.message, Click)]
+    source = session.get("source")
+    fps = float(source.get("fps", 30.0)) if isinstance(source, dict) else 30.0
+    return clicks, session.get("camera"), list(session.get("part_names", [])), fps, session
+
+
+def run(args: argparse.Namespace) -> int:
+    from capture.prompts import PromptError, parse_clicks
+    from rt.control import CommandError, clicks_to_messages
+    from rt.offline import ReplayStats, render_session, replay, source_frames
+    from rt.recording import RecordingError, is_recording, read_recording
+    from rt.sources import SourceConfigError, known_camera
+    from rt.stages.generator_stage import availability
+
+    src = Path(args.input)
+    if not src.exists():
+        print(f"dancingbox process: {src} does not exist", file=sys.stderr)
+        return 2
+    try:
+        names = parse_clicks(args.clicks).names if args.clicks else []
+        clicks = clicks_to_messages(args.clicks, 0) if args.clicks else []
+        fps = 30.0
+        if is_recording(src):
+            rec_clicks, camera, rec_names, fps, session = _recording_input(src)
+            if not clicks:
+                clicks, names = rec_clicks, rec_names
+            frames = (r.message for r in read_recording(src) if r.stream == "video")
+        else:
+            params = {"source": "rgbd" if args.rgbd else "file", "path": str(src)}
+            camera = known_camera(params)
+            frames = source_frames(params, depth=not args.no_depth)
+        if not clicks:
+            raise CommandError("no clicks: give --clicks 'name:x,y ...' (pixels of frame 0)")
+    except (PromptError, CommandError, SourceConfigError, RecordingError) as e:
+        print(f"dancingbox process: {e}", file=sys.stderr)
+        return 2
+    why = availability(args.model_dir)
+    stats = ReplayStats()
+    events = replay(frames, clicks, camera=camera, part_names=names, generator=why is None,
+                    model_dir=args.model_dir, use_depth=not args.no_depth, stats=stats)
+    written = render_session(events, args.out, camera=camera, names=names, fps=fps,
+                             preview=not args.no_preview)
+    report = {**stats.to_json(), "outputs": written,
+              "generator": "ok" if why is None else f"unavailable: {why}"}
+    print(f"processed {stats.frames} frames in {stats.seconds:.1f} s "
+          f"({report['fps']:.1f} fps); boxes: {written['box_frames']} frames at 20 fps"
+          + (f"; preview {written.get('preview')}" if written.get("preview") else ""))
+    print(f"BVH: {written['bvh']}" if "bvh" in written else
+          f"BVH: not written ({why or 'the generator published no frames'})")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+    return 0

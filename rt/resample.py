@@ -1,0 +1,106 @@
+"""Resample a box stream from the camera rate to the generator's fixed rate (20 fps).
+
+Output instants lie on a grid ``t0 + n / fps`` of the capture clock (``t0`` = the first
+frame's ``capture_ns``). When a frame b arrives, every grid instant t in ``(a, b]`` (a = the
+previous frame) is emitted, interpolated between a and b: per part, the box centre, half
+extents and confidence linearly and the box rotation (from
+:func:`models.geometry.corners_to_box`) by slerp -- decoupled, so a box that turns while it
+moves keeps its centre on the straight line between frames 33 ms apart; a part valid
+in only one of a and b takes that side's box when t is nearer to it, else is invalid.
+A gap longer than ``max_gap_s`` (lost frames, a paused source) is not bridged: the grid
+restarts at b. Frames out of order (not newer than a) are ignored.
+
+Each output BoxFrame: ``capture_ns`` = the grid instant (the moment it depicts, so latency is
+measured from there); ``frame_id`` = a's frame id (the camera frame at or before the
+instant), b's when t == b; ``stamps`` = b's (the frame whose arrival produced it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from models.geometry import (
+    box_to_corners,
+    corners_to_box,
+    matrix_to_quat,
+    quat_slerp,
+    quat_to_matrix,
+)
+from rt.messages import BoxFrame
+
+DEFAULT_FPS = 20.0
+MAX_GAP_S = 0.25  # bridge at most this much missing time (~7 camera frames at 30 fps)
+
+
+def interpolate_boxes(a: BoxFrame, b: BoxFrame, alpha: float) -> tuple[np.ndarray, ...]:
+    """Boxes between a (alpha 0) and b (alpha 1): corners (K, 8, 3) f32, valid (K,),
+    confidence (K,) f32, in b's part order (parts missing from a take b's)."""
+    corners = np.array(b.corners, np.float32)
+    valid = np.array(b.valid, bool)
+    conf = np.array(b.confidence, np.float32)
+    a_index = {int(p): i for i, p in enumerate(a.part_ids)}
+    for k, pid in enumerate(b.part_ids):
+        i = a_index.get(int(pid))
+        if i is None:
+            continue
+        va, vb = bool(a.valid[i]), bool(b.valid[k])
+        if va and vb:
+            ca, ra, ha = corners_to_box(a.corners[i])
+            cb, rb, hb = corners_to_box(b.corners[k])
+            rot = quat_to_matrix(quat_slerp(matrix_to_quat(ra), matrix_to_quat(rb), alpha))
+            center = (1 - alpha) * ca + alpha * cb
+            half = (1 - alpha) * ha + alpha * hb
+            corners[k] = box_to_corners(center, rot, half)
+            conf[k] = (1 - alpha) * a.confidence[i] + alpha * b.confidence[k]
+        elif alpha < 0.5:  # nearer to a: a's box and validity
+            corners[k] = a.corners[i]
+            valid[k] = va
+            conf[k] = a.confidence[i]
+    return corners, valid, np.clip(conf, 0.0, 1.0)
+
+
+class Resampler:
+    """Camera-rate BoxFrames in, fixed-rate BoxFrames out (module docstring)."""
+
+    def __init__(self, fps: float = DEFAULT_FPS, max_gap_s: float = MAX_GAP_S) -> None:
+        if not fps > 0:
+            raise ValueError(f"resample fps must be > 0, got {fps}")
+        self.period_ns = 1e9 / fps
+        self.max_gap_ns = max_gap_s * 1e9
+        self.prev: BoxFrame | None = None
+        self.t0 = 0
+        self.n = 0  # index of the next grid instant
+        self.ignored = 0
+        self.gaps = 0
+
+    def reset(self) -> None:
+        self.prev = None
+
+    def _instant(self, n: int) -> int:
+        return self.t0 + round(n * self.period_ns)
+
+    def push(self, b: BoxFrame) -> list[BoxFrame]:
+        a = self.prev
+        if a is not None and b.capture_ns <= a.capture_ns:
+            self.ignored += 1
+            return []
+        self.prev = b
+        if a is None or b.capture_ns - a.capture_ns > self.max_gap_ns:
+            if a is not None:
+                self.gaps += 1
+            self.t0, self.n = b.capture_ns, 1
+            return [b]
+        out = []
+        while (t := self._instant(self.n)) <= b.capture_ns:
+            self.n += 1
+            if t <= a.capture_ns:
+                continue
+            alpha = (t - a.capture_ns) / (b.capture_ns - a.capture_ns)
+            if t == b.capture_ns:
+                out.append(b)
+                continue
+            corners, valid, conf = interpolate_boxes(a, b, alpha)
+            out.append(BoxFrame(frame_id=a.frame_id, capture_ns=t, stamps=b.stamps,
+                                corners=corners, part_ids=b.part_ids, valid=valid,
+                                confidence=conf))
+        return out

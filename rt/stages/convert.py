@@ -1,0 +1,77 @@
+"""Conversions between capture's in-process types and wire messages.
+
+Depth: capture uses float32 metres along camera Z (0 or NaN = unknown); the wire
+(:class:`rt.messages.VideoFrame`) carries uint16 millimetres (0 = unknown, max 65.535 m).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rt.messages import MAX_BOXES, BoxFrame, PartMasks, PointTracks, VideoFrame
+
+
+def depth_m_to_mm(depth: np.ndarray) -> np.ndarray:
+    """(H, W) float metres -> (H, W) uint16 mm; NaN, <= 0 and > 65.535 m become 0."""
+    d = np.nan_to_num(np.asarray(depth, np.float32), nan=0.0) * 1000.0
+    d[(d <= 0) | (d > 65535)] = 0
+    return np.rint(d).astype(np.uint16)
+
+
+def depth_mm_to_m(depth: np.ndarray) -> np.ndarray:
+    """(H, W) uint16 mm -> (H, W) float32 metres, 0 -> NaN (unknown)."""
+    d = depth.astype(np.float32) / 1000.0
+    d[depth == 0] = np.nan
+    return d
+
+
+def frame_to_message(frame, depth: bool = True) -> VideoFrame:  # noqa: ANN001 - CapturedFrame
+    """CapturedFrame -> VideoFrame (bgr8; depth in mm when present and wanted)."""
+    img = np.ascontiguousarray(frame.image)
+    h, w = img.shape[:2]
+    d = depth_m_to_mm(frame.depth) if depth and frame.depth is not None else None
+    return VideoFrame(frame_id=frame.frame_id, capture_ns=frame.capture_ns, width=w, height=h,
+                      pixel_format="bgr8", pixels=img, depth=d)
+
+
+def message_to_frame(msg: VideoFrame, intrinsics=None, world_from_camera=None):  # noqa: ANN001, ANN201
+    """VideoFrame -> CapturedFrame (BGR; depth back in metres)."""
+    from capture.types import CapturedFrame
+
+    img = msg.pixels
+    if msg.pixel_format == "rgb8":
+        img = np.ascontiguousarray(img[..., ::-1])
+    elif msg.pixel_format == "gray8":
+        img = np.repeat(img, 3, axis=2)
+    depth = None if msg.depth is None else depth_mm_to_m(msg.depth)
+    return CapturedFrame(msg.frame_id, msg.capture_ns, img, depth, intrinsics,
+                         world_from_camera)
+
+
+def estimate_to_boxes(est, stamps: tuple = (),  # noqa: ANN001 - BoxEstimate
+                      part_ids: np.ndarray | None = None) -> BoxFrame:
+    """The sliding window's BoxEstimate -> BoxFrame (K <= 8). part_ids: (K,) the UI's part
+    index of each pipeline part (default 0..K-1)."""
+    k = min(len(est.corners), MAX_BOXES)
+    ids = np.arange(k) if part_ids is None else np.asarray(part_ids)[:k]
+    corners = np.asarray(est.corners[:k], np.float32)
+    corners = np.nan_to_num(corners, nan=0.0, posinf=0.0, neginf=0.0)
+    return BoxFrame(frame_id=est.frame_id, capture_ns=est.capture_ns, stamps=stamps,
+                    corners=corners, part_ids=ids.astype(np.uint8),
+                    valid=np.asarray(est.valid[:k], bool),
+                    confidence=np.clip(np.asarray(est.confidence[:k], np.float32), 0, 1))
+
+
+def tracks_to_message(tracks, frame_id: int, capture_ns: int, stamps: tuple = (),  # noqa: ANN001
+                      max_tracks: int = 4096) -> PointTracks:
+    n = min(len(tracks.points), max_tracks)
+    pts = np.nan_to_num(np.asarray(tracks.points[:n], np.float32))
+    return PointTracks(frame_id=frame_id, capture_ns=capture_ns, stamps=stamps, points=pts,
+                       part_ids=np.clip(tracks.part_ids[:n], 0, MAX_BOXES - 1).astype(np.uint8),
+                       visible=np.asarray(tracks.visible[:n], bool))
+
+
+def labels_to_message(labels: np.ndarray, frame_id: int, capture_ns: int,
+                      stamps: tuple = ()) -> PartMasks:
+    return PartMasks(frame_id=frame_id, capture_ns=capture_ns, stamps=stamps,
+                     labels=np.minimum(labels, MAX_BOXES).astype(np.uint8))

@@ -1,0 +1,129 @@
+"""Generator stage: ``boxes`` (20 fps) -> ``skeleton`` (SkeletonFrame), via the streaming
+motion model of :mod:`models.inference` on onnxruntime (torch-free).
+
+Interface expected from the generator object (``models.inference.StreamingGenerator``)::
+
+    gen = StreamingGenerator.load(model_dir)        # raises when files are missing/bad
+    gen.push(frame_id, capture_ns, corners (K, 8, 3) f32 world m, valid (K,) bool)
+        -> list of outputs with .frame_id, .capture_ns, .positions (22, 3),
+           .rotations (22, 4) local unit quaternions (w, x, y, z), .root (3,), .contacts (4,)
+    gen.set_text(embedding (384,) f32 | None)       # from models.text_encoder
+    gen.reset()
+
+Each output answers one pushed box frame (by ``frame_id`` and ``capture_ns``); the
+SkeletonFrame copies that box frame's ``capture_ns`` and stamps, so glass-to-skeleton
+includes any frames the generator holds back (its ``hop``).
+
+The generator needs every frame of its 20 fps timeline, so the input policy is ``all``; to
+keep latency bounded anyway, box frames older than ``max_age_ms`` on arrival are dropped and
+counted (``dropped_stale``). When the model files are absent, :func:`availability` says so
+and the supervisor leaves this stage out (skeleton latency is then reported as unavailable);
+there is no stand-in generator.
+
+Params: ``model_dir`` (default ``models/weights/generator``), ``factory`` (``module:attr``
+of a callable ``(model_dir) -> generator``; default ``models.inference:StreamingGenerator.load``),
+``max_age_ms`` (250).
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from collections import OrderedDict
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from rt.messages import BoxFrame, ControlMessage, DataMessage, Reset, SkeletonFrame, TextPrompt
+from rt.worker import Emit, Input, Worker, WorkerContext
+
+DEFAULT_FACTORY = "models.inference:StreamingGenerator.load"
+REQUIRED_FILES = ("generator.onnx", "normalizer.npz")
+
+
+def default_model_dir() -> Path:
+    return Path(__file__).resolve().parents[2] / "models" / "weights" / "generator"
+
+
+def availability(model_dir: str | Path | None = None) -> str | None:
+    """None when the default generator can run; else the reason it cannot (for the user)."""
+    d = Path(model_dir) if model_dir else default_model_dir()
+    missing = [f for f in REQUIRED_FILES if not (d / f).is_file()]
+    if missing:
+        return (f"no generator model: {', '.join(str(d / f) for f in missing)} missing "
+                "(train and export one: dancingbox train / distill)")
+    try:
+        importlib.import_module("models.inference")
+    except Exception as e:  # noqa: BLE001 - any import failure makes it unavailable
+        return f"models.inference cannot be imported: {type(e).__name__}: {e}"
+    return None
+
+
+def load_factory(path: str):  # noqa: ANN201 - a callable
+    module, sep, attr = path.partition(":")
+    if not sep:
+        raise ValueError(f"generator factory {path!r}: expected 'module:attr'")
+    obj: Any = importlib.import_module(module)
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+class GeneratorWorker(Worker):
+    INPUTS: ClassVar[dict[str, Input]] = {"boxes": Input("all")}
+    OUTPUTS: ClassVar[tuple[str, ...]] = ("skeleton",)
+
+    def __init__(self, **params: Any) -> None:
+        super().__init__(**params)
+        self.gen = None
+        self.text_encoder = None
+        self.max_age_ns = float(params.get("max_age_ms", 250.0)) * 1e6
+        self.recent: OrderedDict[tuple[int, int], tuple] = OrderedDict()
+        self.stats = {"dropped_stale": 0, "pushed": 0, "published": 0}
+
+    def open(self, ctx: WorkerContext) -> None:
+        super().open(ctx)
+        model_dir = self.params.get("model_dir") or default_model_dir()
+        self.gen = load_factory(self.params.get("factory", DEFAULT_FACTORY))(model_dir)
+
+    def on_control(self, msg: ControlMessage) -> Iterable[Emit]:
+        if isinstance(msg, Reset):
+            self.gen.reset()
+            self.recent.clear()
+        elif isinstance(msg, TextPrompt):
+            self.gen.set_text(self._embed(msg.text) if msg.text.strip() else None)
+        return ()
+
+    def _embed(self, text: str) -> np.ndarray:
+        if self.text_encoder is None:
+            from models.text_encoder import TextEncoder
+
+            self.text_encoder = TextEncoder.load()
+        return np.asarray(self.text_encoder.encode([text])[0], np.float32)
+
+    def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
+        if not isinstance(msg, BoxFrame):
+            return ()
+        if not self.ctx.offline and time.monotonic_ns() - msg.capture_ns > self.max_age_ns:
+            self.stats["dropped_stale"] += 1
+            return ()
+        self.recent[(msg.frame_id, msg.capture_ns)] = msg.stamps
+        while len(self.recent) > 64:
+            self.recent.popitem(last=False)
+        self.stats["pushed"] += 1
+        out: list[Emit] = []
+        for s in self.gen.push(msg.frame_id, msg.capture_ns, msg.corners, msg.valid):
+            stamps = self.recent.get((s.frame_id, s.capture_ns), ())
+            out.append(("skeleton", SkeletonFrame(
+                frame_id=s.frame_id, capture_ns=s.capture_ns, stamps=stamps,
+                positions=np.asarray(s.positions, np.float32),
+                rotations=np.asarray(s.rotations, np.float32),
+                root_translation=np.asarray(s.root, np.float32),
+                foot_contacts=np.asarray(s.contacts, bool))))
+        self.stats["published"] += len(out)
+        return out
+
+    def counters(self) -> dict[str, int]:
+        return dict(self.stats)

@@ -1,0 +1,75 @@
+"""Publish stage: the graph's outputs to the outside world.
+
+Publishers here: a BVH file of the skeleton stream (``bvh`` param: path, written when the
+stage closes, at ``fps``, default 20). Other publishers (VMC/OSC for game engines, the web
+preview) subscribe to the same streams and slot in as further :class:`Publisher` objects.
+Inputs: ``skeleton`` (every frame, in order).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any, ClassVar, Protocol
+
+from rt.messages import DataMessage, SkeletonFrame
+from rt.worker import Emit, Input, Worker, WorkerContext
+
+#: Longest BVH kept in memory (30 min at 20 fps); older frames are dropped from the file.
+MAX_BVH_FRAMES = 36000
+
+
+class Publisher(Protocol):
+    def send(self, msg: SkeletonFrame) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class BvhPublisher:
+    """Collects skeleton frames; writes the BVH on close."""
+
+    def __init__(self, path: str | Path, fps: float) -> None:
+        self.path = Path(path)
+        self.fps = fps
+        self.frames: list[SkeletonFrame] = []
+
+    def send(self, msg: SkeletonFrame) -> None:
+        self.frames.append(msg)
+        if len(self.frames) > MAX_BVH_FRAMES:
+            del self.frames[: len(self.frames) - MAX_BVH_FRAMES]
+
+    def close(self) -> None:
+        if self.frames:
+            from rt.outputs import write_skeleton_bvh
+
+            write_skeleton_bvh(self.path, self.frames, self.fps)
+
+
+class PublishWorker(Worker):
+    INPUTS: ClassVar[dict[str, Input]] = {"skeleton": Input("all")}
+    OUTPUTS: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, **params: Any) -> None:
+        super().__init__(**params)
+        self.publishers: list[Publisher] = []
+        self.sent = 0
+
+    def open(self, ctx: WorkerContext) -> None:
+        super().open(ctx)
+        if self.params.get("bvh"):
+            self.publishers.append(BvhPublisher(self.params["bvh"],
+                                                float(self.params.get("fps", 20.0))))
+
+    def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
+        if isinstance(msg, SkeletonFrame):
+            for p in self.publishers:
+                p.send(msg)
+            self.sent += 1
+        return ()
+
+    def close(self) -> None:
+        for p in self.publishers:
+            p.close()
+
+    def counters(self) -> dict[str, int]:
+        return {"published": self.sent}

@@ -1,0 +1,249 @@
+"""Track stage: ``video`` -> segmentation + point tracking + per-part boxes (camera rate).
+
+Runs :class:`capture.pipeline.CapturePipeline` on the newest frame (stale frames are dropped
+by the input, newest wins) and publishes ``tracks`` (PointTracks), ``masks`` (PartMasks,
+when ``masks`` is true) and ``boxes_cam`` (BoxFrame at the camera rate). The pipeline's
+sliding window emits the boxes of frame ``t - delay`` when frame ``t`` arrives; that
+BoxFrame carries frame ``t - delay``'s id, capture time and stamps, so the window's delay is
+part of this stage's latency.
+
+Clicks (:class:`rt.messages.Click`, part = the UI's part index, or ground) are grouped by
+``frame_id`` and applied to that frame when it is still in the ring of recent frames
+(``ring`` frames; a click on an older frame is applied to the current one and counted as
+``stale_clicks``); clicks for a frame not seen yet wait for it. ``Reset`` starts a fresh
+pipeline. Negative clicks are counted (``negative_clicks``) and ignored: the classical
+segmenter takes positive seeds only.
+
+Crash recovery: the snapshot holds, per part, up to 3 tracked points near the middle of the
+part (from the last frame) and the camera the pipeline settled on; a restarted stage prompts
+its first frame with them, so tracking resumes without new clicks.
+
+Params: ``camera`` (:mod:`rt.sources` camera map, e.g. the synthetic scene's), ``part_names``
+(names of the UI's part indices, for messages), ``segmenter_model`` / ``tracker_model`` /
+``depth_model`` (optional ONNX files), ``use_depth`` (true), ``window_delay`` (frames),
+``masks`` (true), ``ring`` (30 frames).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Iterable
+from typing import Any, ClassVar
+
+import numpy as np
+
+from rt.messages import GROUND_PART, Click, ControlMessage, DataMessage, Reset, VideoFrame
+from rt.stages.convert import (
+    estimate_to_boxes,
+    labels_to_message,
+    message_to_frame,
+    tracks_to_message,
+)
+from rt.worker import Emit, Input, Worker, WorkerContext
+
+SNAPSHOT_POINTS = 3
+
+
+class TrackWorker(Worker):
+    INPUTS: ClassVar[dict[str, Input]] = {"video": Input("latest")}
+    OUTPUTS: ClassVar[tuple[str, ...]] = ("boxes_cam", "tracks", "masks")
+
+    def __init__(self, **params: Any) -> None:
+        super().__init__(**params)
+        self.names = [str(n) for n in params.get("part_names", [])]
+        self.ring: OrderedDict[int, tuple[tuple, Any]] = OrderedDict()
+        self.ring_size = max(int(params.get("ring", 30)), 1)
+        self.pending: list[Click] = []
+        self.restored: dict[str, Any] | None = None
+        self.camera = params.get("camera")
+        self.pipe = None
+        self.part_ids: list[int] = []  # pipeline index -> UI part index
+        self.last_frame_id = -1
+        self.stats = {"unprompted": 0, "stale_clicks": 0, "negative_clicks": 0,
+                      "bad_clicks": 0, "warnings": 0, "prompts": 0}
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def open(self, ctx: WorkerContext) -> None:
+        super().open(ctx)
+        self._new_pipeline()
+
+    def _new_pipeline(self) -> None:
+        from capture.pipeline import CapturePipeline, PipelineConfig
+        from capture.window import WindowConfig
+        from rt.sources import camera_from_dict
+
+        intr, wfc = camera_from_dict(self.camera)
+        window = WindowConfig()
+        if self.params.get("window_delay") is not None:
+            window.delay = int(self.params["window_delay"])
+        cfg = PipelineConfig(segmenter_model=self.params.get("segmenter_model") or None,
+                             tracker_model=self.params.get("tracker_model") or None,
+                             depth_model=self.params.get("depth_model") or None,
+                             use_depth=bool(self.params.get("use_depth", True)),
+                             intrinsics=intr, world_from_camera=wfc, window=window)
+        self.pipe = CapturePipeline(cfg)
+        self.part_ids = []
+
+    def name_of(self, part: int) -> str:
+        return self.names[part] if 0 <= part < len(self.names) else f"part{part}"
+
+    # ------------------------------------------------------------------ control
+
+    def on_control(self, msg: ControlMessage) -> Iterable[Emit]:
+        if isinstance(msg, Click):
+            if not msg.positive:
+                self.stats["negative_clicks"] += 1
+            else:
+                self.pending.append(msg)
+        elif isinstance(msg, Reset):
+            self.pending.clear()
+            self.restored = None
+            self._new_pipeline()
+        return ()
+
+    def restore(self, state: dict[str, Any]) -> None:
+        if isinstance(state.get("parts"), dict) and state["parts"]:
+            self.restored = state
+            if state.get("camera"):
+                self.camera = state["camera"]
+                self._new_pipeline()
+
+    def _prompts(self, clicks: list[tuple[int, float, float]]):  # noqa: ANN202
+        from capture.prompts import PartPrompt, Prompts
+
+        by_part: dict[int, list[tuple[float, float]]] = {}
+        ground = None
+        for part, x, y in clicks:
+            if part == GROUND_PART:
+                ground = np.array([x, y])
+            else:
+                by_part.setdefault(part, []).append((x, y))
+        parts = tuple(PartPrompt(self.name_of(p), np.array(pts, float))
+                      for p, pts in sorted(by_part.items()))
+        return Prompts(parts, ground), sorted(by_part)
+
+    def _prompt(self, clicks: list[tuple[int, float, float]], frame) -> Any:  # noqa: ANN001
+        from capture.prompts import PromptError
+
+        prompts, parts = self._prompts(clicks)
+        try:
+            res = self.pipe.prompt(prompts, frame)
+        except PromptError as e:
+            self.stats["bad_clicks"] += 1
+            self.log(f"clicks on frame {frame.frame_id} refused: {e}")
+            return None
+        self.stats["prompts"] += 1
+        for p in parts:
+            if p not in self.part_ids:
+                self.part_ids.append(p)
+        return res
+
+    # ------------------------------------------------------------------ frames
+
+    def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
+        if not isinstance(msg, VideoFrame):
+            return ()
+        from rt.sources import camera_from_dict
+
+        intr, wfc = camera_from_dict(self.camera)
+        frame = message_to_frame(msg, intr, wfc)
+        self.ring[msg.frame_id] = (msg.stamps, frame)
+        while len(self.ring) > self.ring_size:
+            self.ring.popitem(last=False)
+        self.last_frame_id = msg.frame_id
+        outs: list[Emit] = []
+        done_here = False
+        if self.restored is not None:
+            state, self.restored = self.restored, None
+            clicks = [(int(state["part_ids"].get(n, i)), float(x), float(y))
+                      for i, (n, pts) in enumerate(state["parts"].items()) for x, y in pts]
+            for i, n in enumerate(state["parts"]):
+                pid = int(state["part_ids"].get(n, i))
+                if pid >= len(self.names):
+                    self.names += [f"part{j}" for j in range(len(self.names), pid + 1)]
+                self.names[pid] = n
+            res = self._prompt(clicks, frame)
+            if res is not None:
+                done_here = True
+                outs += self._emit(res)
+        for fid in sorted({c.frame_id for c in self.pending}):
+            if fid > msg.frame_id:
+                continue  # a frame not seen yet
+            group = [c for c in self.pending if c.frame_id == fid]
+            self.pending = [c for c in self.pending if c.frame_id != fid]
+            target = self.ring.get(fid, (None, None))[1]
+            if target is None:
+                self.stats["stale_clicks"] += len(group)
+                target = frame
+            res = self._prompt([(c.part, c.x, c.y) for c in group], target)
+            if res is not None and target is frame:
+                done_here = True
+                outs += self._emit(res)
+        if not self.pipe.names:
+            self.stats["unprompted"] += 1
+            return outs
+        if not done_here:
+            outs += self._emit(self.pipe.process(frame))
+        return outs
+
+    def _emit(self, res) -> list[Emit]:  # noqa: ANN001 - CaptureResult
+        ids = np.array(self.part_ids + list(range(len(self.part_ids), 8)))[:8]
+        stamps = self.ring.get(res.frame_id, ((), None))[0]
+        tracks = res.tracks
+        part_ids = ids[np.clip(tracks.part_ids, 0, 7)] if len(tracks.part_ids) else tracks.part_ids
+        out: list[Emit] = [("tracks", tracks_to_message(
+            type(tracks)(tracks.points, part_ids, tracks.visible, tracks.ids),
+            res.frame_id, res.capture_ns, stamps))]
+        if self.params.get("masks", True):
+            lut = np.zeros(256, np.uint8)
+            lut[1:9] = ids + 1
+            out.append(("masks", labels_to_message(lut[res.labels], res.frame_id,
+                                                   res.capture_ns, stamps)))
+        if res.boxes is not None:
+            st = self.ring.get(res.boxes.frame_id, ((), None))[0]
+            out.append(("boxes_cam", estimate_to_boxes(res.boxes, st, ids[: len(res.boxes.valid)])))
+        for ev in res.events:
+            if ev.level == "warning":
+                self.stats["warnings"] += 1
+                if self.stats["warnings"] <= 20:
+                    self.log(f"frame {ev.frame_id}: {ev.message}")
+        return out
+
+    def flush(self) -> Iterable[Emit]:
+        if self.pipe is None or not self.pipe.names:
+            return ()
+        ids = np.array(self.part_ids + list(range(len(self.part_ids), 8)))[:8]
+        return [("boxes_cam", estimate_to_boxes(
+            est, self.ring.get(est.frame_id, ((), None))[0], ids[: len(est.valid)]))
+                for est in self.pipe.flush()]
+
+    # ------------------------------------------------------------------ recovery
+
+    def snapshot(self) -> dict[str, Any] | None:
+        if self.pipe is None or not self.pipe.names:
+            return None
+        from rt.sources import camera_to_dict
+
+        tr = self.pipe.tracker.snapshot()
+        parts: dict[str, list[list[float]]] = {}
+        part_ids: dict[str, int] = {}
+        for k, name in enumerate(self.pipe.names):
+            sel = (tr.part_ids == k) & tr.visible
+            pts = np.asarray(tr.points[sel], float)
+            if len(pts) == 0:
+                continue
+            med = np.median(pts, axis=0)
+            near = pts[np.argsort(np.linalg.norm(pts - med, axis=1))[:SNAPSHOT_POINTS]]
+            parts[name] = near.round(2).tolist()
+            part_ids[name] = self.part_ids[k] if k < len(self.part_ids) else k
+        if not parts:
+            return None
+        state: dict[str, Any] = {"frame_id": self.last_frame_id, "parts": parts,
+                                 "part_ids": part_ids}
+        if self.pipe.intrinsics is not None:
+            state["camera"] = camera_to_dict(self.pipe.intrinsics, self.pipe.world_from_camera)
+        return state
+
+    def counters(self) -> dict[str, int]:
+        return dict(self.stats)

@@ -1,0 +1,68 @@
+"""rt.config: TOML parsing, unknown keys, wiring by stream name."""
+
+from __future__ import annotations
+
+import pytest
+
+from rt.config import ConfigError, GraphConfig, StageConfig, load_config, parse_config
+
+
+def test_toml_round(tmp_path) -> None:
+    p = tmp_path / "g.toml"
+    p.write_text("""
+[graph]
+transport = "tcp"
+seconds = 3
+[graph.ports]
+boxes = 5601
+[stages.capture]
+kind = "capture"
+params = { source = "synthetic", preset = "upper4" }
+[stages.track]
+kind = "track"
+[stages.box]
+kind = "box"
+[stages.generator]
+kind = "generator"
+remote = true
+""")
+    cfg = load_config(p)
+    assert cfg.transport == "tcp" and cfg.seconds == 3 and cfg.ports == {"boxes": 5601}
+    assert cfg.stage("capture").params["preset"] == "upper4"
+    assert cfg.stage("generator").remote
+    producer, inputs = cfg.wiring()
+    assert producer["video"] == "capture" and producer["boxes"] == "box"
+    assert inputs["track"] == ["video"] and inputs["generator"] == ["boxes"]
+    assert inputs["capture"] == []
+
+
+@pytest.mark.parametrize("data,why", [
+    ({"graf": {}}, "unknown top-level"),
+    ({"graph": {"transprt": "ipc"}}, "unknown key"),
+    ({"graph": {"transport": "udp"}}, "transport"),
+    ({"stages": {"x": {"params": {}}}}, "kind"),
+    ({"stages": {"x": {"kind": "box", "restrat": True}}}, "unknown key"),
+    ({"graph": {"seconds": -1}}, "seconds"),
+])
+def test_bad_configs_name_the_key(data, why: str) -> None:
+    with pytest.raises(ConfigError, match=why):
+        parse_config(data)
+
+
+def test_bad_toml_and_kinds(tmp_path) -> None:
+    p = tmp_path / "bad.toml"
+    p.write_text("[graph\n")
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        load_config(p)
+    cfg = GraphConfig(stages=[StageConfig("a", "no.such.module:X")])
+    with pytest.raises(ConfigError, match="stages.a.kind"):
+        cfg.wiring()
+    cfg = GraphConfig(stages=[StageConfig("a", "nonsense")])
+    with pytest.raises(ConfigError, match="module:Class"):
+        cfg.wiring()
+
+
+def test_two_producers_of_one_stream_are_an_error() -> None:
+    cfg = GraphConfig(stages=[StageConfig("b1", "box"), StageConfig("b2", "box")])
+    with pytest.raises(ConfigError, match="produced by both"):
+        cfg.wiring()
