@@ -46,6 +46,19 @@ def box_synthesizer(box_drop: float):  # noqa: ANN201 - returns the sampler's bo
     return fn
 
 
+def fit_normalizer(clips: list[ClipArrays], window: int, rng: np.random.Generator,
+                   windows: int = 4096) -> Normalizer:
+    """Feature statistics of training *windows* (yawed, anchored as the model sees them), not
+    of whole clips: root x/z must be scaled by their spread inside a window."""
+    from models.motion_repr import MOTION_DIM
+
+    ident = Normalizer(np.zeros(MOTION_DIM, np.float32), np.ones(MOTION_DIM, np.float32))
+    sampler = WindowSampler(clips, ident, window)
+    feats = [sampler.batch(rng, 256)["x0"].reshape(-1, MOTION_DIM)
+             for _ in range(max(1, windows // 256))]
+    return Normalizer.fit(np.concatenate(feats))
+
+
 class Trainer:
     def __init__(self, args: argparse.Namespace, stage: str) -> None:
         self.args = args
@@ -69,7 +82,7 @@ class Trainer:
         if norm_path.exists():
             self.norm = Normalizer.load(norm_path)
         else:
-            self.norm = Normalizer.fit(np.concatenate([c.features for c in clips]))
+            self.norm = fit_normalizer(clips, args.window, np.random.default_rng(args.seed))
             if is_main_process():
                 self.norm.save(norm_path)
         box_fn = box_synthesizer(DEFAULTS["box_drop"]) if stage == "control" else None

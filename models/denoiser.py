@@ -3,7 +3,10 @@
 * :class:`MotionPrior` - a transformer over frames that predicts the clean motion x0 from a
   noisy window x_t, the diffusion step, an optional text embedding and an optional *history*
   (already published frames, for streaming: known frames are given with a mask). The step and
-  text form one conditioning token prepended to the frame tokens, as in MDM.
+  text form one conditioning token prepended to the frame tokens, as in MDM. The network output
+  F enters through a skip parametrisation, ``x0 = sqrt(ab_t) x_t + sqrt(1 - ab_t) F`` (the
+  v-prediction identity), so low-noise steps are near-identity and need no learning; losses
+  stay on x0 as in MDM.
 * :class:`ControlBranch` - a trainable copy of the prior's input projection and blocks; box codes
   enter through a zero-initialised projection at the input, and each copied block feeds the
   prior's matching block through a zero-initialised projection (ControlNet). At initialisation
@@ -25,6 +28,7 @@ import torch
 from torch import nn
 
 from models.box_encoder import BoxEncoder
+from models.diffusion import ALPHA_BAR
 from models.layers import Block, sinusoidal_positions, timestep_embedding
 from models.motion_repr import MOTION_DIM
 
@@ -55,6 +59,9 @@ class MotionPrior(nn.Module):
         )
         self.ln_out = nn.LayerNorm(d)
         self.out = nn.Linear(d, cfg.motion_dim)
+        ab = torch.tensor(ALPHA_BAR, dtype=torch.float32)
+        self.register_buffer("skip", ab.sqrt(), persistent=False)  # (1000,)
+        self.register_buffer("scale", (1 - ab).sqrt(), persistent=False)
 
     def embed(self, x_t: torch.Tensor, t: torch.Tensor, history: torch.Tensor,
               hist_mask: torch.Tensor, text: torch.Tensor, text_keep: torch.Tensor,
@@ -76,7 +83,8 @@ class MotionPrior(nn.Module):
             h = blk(h)
             if control is not None:
                 h = h + control[i]
-        return self.out(self.ln_out(h[:, 1:]))
+        f = self.out(self.ln_out(h[:, 1:]))
+        return self.skip[t][:, None, None] * x_t + self.scale[t][:, None, None] * f
 
 
 def _zero_linear(d_in: int, d_out: int) -> nn.Linear:

@@ -70,15 +70,22 @@ def sample_ddim(denoise: Denoise, shape: tuple[int, ...], steps: int,
 
 
 def sample_consistency(denoise: Denoise, shape: tuple[int, ...], steps: int,
-                       rng: np.random.Generator, guide: Guide | None = None) -> np.ndarray:
-    """Multistep consistency sampling: predict x0, re-noise to the next step with fresh noise."""
+                       rng: np.random.Generator, guide: Guide | None = None,
+                       noises: np.ndarray | None = None) -> np.ndarray:
+    """Multistep consistency sampling: predict x0, re-noise to the next step with fresh noise.
+
+    noises: optional (steps, *shape) - the initial noise, then the noise of each re-noising
+    (the streaming sampler passes per-frame noise that stays fixed across windows).
+    """
     ts = step_schedule(steps)
-    x = rng.standard_normal(shape).astype(np.float32)
+    if noises is None:
+        noises = rng.standard_normal((steps,) + tuple(shape)).astype(np.float32)
+    x = noises[0]
     x0 = x
     for i, t in enumerate(ts):
         x0 = denoise(x, np.full(shape[0], t, dtype=np.int64))
         if guide is not None:
             x0 = guide(x0, int(t))
         if i + 1 < len(ts):
-            x = q_sample(x0, np.full(shape[0], ts[i + 1]), rng.standard_normal(shape))
+            x = q_sample(x0, np.full(shape[0], ts[i + 1]), noises[i + 1])
     return x0.astype(np.float32)

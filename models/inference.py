@@ -105,7 +105,7 @@ class SkeletonOut:
 @dataclass
 class StreamingConfig:
     history: int = 36  # published frames given as context (1.8 s): enough for gait phase
-    hop: int = 4  # new frames per window: 4 -> 5 windows/s; 1 -> a window per box frame
+    hop: int = 1  # new frames per window: 1 -> a window per box frame, no frame held back
     steps: int = 4  # sampler steps per window
     sampler: str = "ddim"  # "ddim" (teacher) or "consistency" (distilled student)
     guidance: bool = True
@@ -128,6 +128,9 @@ class StreamingGenerator:
         self.published: deque[np.ndarray] = deque(maxlen=cfg.history)  # world-frame features
         self.boxes: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=cfg.history + cfg.hop)
         self.pending: list[tuple[int, int]] = []  # (frame_id, capture_ns) awaiting output
+        # noise per timeline frame, drawn once: a frame sees the same noise in every window it
+        # is part of, so successive windows agree and the stream does not flicker
+        self.noise: deque[np.ndarray] = deque(maxlen=cfg.history + cfg.hop)
 
     @staticmethod
     def load(model_dir: str | Path = WEIGHTS_DIR / "generator", **kw) -> StreamingGenerator:  # noqa: ANN003
@@ -145,6 +148,7 @@ class StreamingGenerator:
     def reset(self) -> None:
         self.published.clear()
         self.boxes.clear()
+        self.noise.clear()
         self.pending.clear()
         self.scale = None
 
@@ -166,6 +170,8 @@ class StreamingGenerator:
         pad_c[: len(corners)] = np.nan_to_num(corners) * (self.scale or 1.0)
         pad_v[: len(corners)] = valid
         self.boxes.append((pad_c, pad_v))
+        self.noise.append(self.rng.standard_normal((self.cfg.steps, MOTION_DIM)).astype(
+            np.float32))
         self.pending.append((frame_id, capture_ns))
         if len(self.pending) < self.cfg.hop:
             return []
@@ -203,8 +209,13 @@ class StreamingGenerator:
             x0[:, :h] = history[:, :h]  # published frames are known exactly
             return x0
 
-        sampler = sample_consistency if self.cfg.sampler == "consistency" else sample_ddim
-        z = sampler(denoise, (1, t, MOTION_DIM), self.cfg.steps, self.rng)
+        noises = np.stack(list(self.noise)[-t:], axis=1)[:, None]  # (steps, 1, T, D)
+        if self.cfg.sampler == "consistency":
+            z = sample_consistency(denoise, (1, t, MOTION_DIM), self.cfg.steps, self.rng,
+                                   noises=noises)
+        else:
+            z = sample_ddim(denoise, (1, t, MOTION_DIM), self.cfg.steps, self.rng,
+                            x_init=noises[0])
         feats = self.norm.denormalize(z[0])  # (T, 139) window frame
         root, rot, contacts = features_to_motion(feats)
         if self.cfg.guidance and v[0, h:].any():
