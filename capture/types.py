@@ -56,7 +56,8 @@ class GroundTruth:
     labels: (H, W) uint8 label image (0 background, also under the hand occluder; k = part
     k-1); world_from_part: (K, 4, 4) rigid pose of each part's box frame; half_extents:
     (K, 3) metres; corners: (K, 8, 3) world metres in
-    :data:`models.geometry.BOX_CORNER_SIGNS` order; visible_frac: (K,) share of each part's pixels not hidden by the occluder (0 where the part has no pixels at all).
+    :data:`models.geometry.BOX_CORNER_SIGNS` order; visible_frac: (K,) share of each part's
+    pixels not hidden by the occluder (0 where the part has no pixels at all).
     visible_px: (K,) int64 pixels labelled with each part; silhouette_px: (K,) float64 area in
     pixels of each part's projected box clipped to the image as if the part were alone (so
     visible_px / silhouette_px is the share left visible by everything: other parts, the
