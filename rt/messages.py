@@ -56,6 +56,7 @@ from typing import Any, ClassVar, Self, TypeVar
 
 import numpy as np
 
+from models.skeleton import FOOT_JOINTS, JOINT_NAMES, NUM_JOINTS
 from rt.wire import (
     Dim,
     MessageError,
@@ -143,14 +144,8 @@ GROUND_PART = -1  # Click.part for the ground board rather than an object part
 
 PIXEL_FORMATS: dict[str, int] = {"bgr8": 3, "rgb8": 3, "gray8": 1}  # -> channels
 
-JOINT_NAMES: tuple[str, ...] = (
-    "pelvis", "l_hip", "r_hip", "spine1", "l_knee", "r_knee", "spine2",
-    "l_ankle", "r_ankle", "spine3", "l_foot", "r_foot", "neck", "l_collar",
-    "r_collar", "head", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow",
-    "l_wrist", "r_wrist",
-)  # fmt: skip
-NUM_JOINTS = len(JOINT_NAMES)
-FOOT_CONTACT_JOINTS: tuple[str, ...] = ("l_ankle", "l_foot", "r_ankle", "r_foot")
+# The skeleton is the project's one canonical skeleton (models/skeleton.py, torch-free).
+FOOT_CONTACT_JOINTS: tuple[str, ...] = tuple(JOINT_NAMES[j] for j in FOOT_JOINTS)
 QUAT_NORM_TOL = 1e-3
 
 _RECORD_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
