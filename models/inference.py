@@ -218,11 +218,9 @@ class StreamingGenerator:
                             x_init=noises[0])
         feats = self.norm.denormalize(z[0])  # (T, 139) window frame
         root, rot, contacts = features_to_motion(feats)
-        if self.cfg.guidance and v[0, h:].any():
-            fw = np.zeros(t)
-            fw[h:] = 1.0
-            root, rot = guide_motion(root, rot, c_local[0], v[0], GuidanceConfig(),
-                                     frame_weight=fw)
+        if self.cfg.guidance and v[0, h:].any():  # FK is per frame: guide the new ones only
+            root[h:], rot[h:] = guide_motion(root[h:], rot[h:], c_local[0, h:], v[0, h:],
+                                             GuidanceConfig())
         new = motion_to_features(root[h:] + shift, rot[h:], contacts[h:])  # world frame
         out = []
         pos = CANONICAL.fk(rot[h:], root[h:] + shift)[0]
