@@ -130,6 +130,15 @@ class AppearanceSegmenter:
         size = (max(8, round((x1 - x0) * s)), max(8, round((y1 - y0) * s)))
         return cv2.resize(c, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
 
+    def _prepare(self, image: np.ndarray, roi: tuple[int, int, int, int]
+                 ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Downscaled crop of ``roi`` and what both passes need from it: scale s, the BGR crop,
+        its colour-bin index, its grey image and the previous labels warped into it."""
+        s = self._scale(roi)
+        small = self._crop(image, roi, s)
+        gray = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+        return s, small, _colour_index(small), gray, self._warp(gray, roi, s)
+
     def _scale(self, roi: tuple[int, int, int, int]) -> float:
         return min(1.0, self.cfg.work_side / max(roi[2] - roi[0], roi[3] - roi[1]))
 
@@ -245,12 +254,8 @@ class AppearanceSegmenter:
             boxes.append((p[:, 0].min() - grow, p[:, 1].min() - grow,
                           p[:, 0].max() + grow, p[:, 1].max() + grow))
         roi = self._roi((h_full, w_full), boxes)
-        s = self._scale(roi)
-        small = self._crop(image, roi, s)
-        idx = _colour_index(small)
-        gray = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+        s, small, idx, gray, warped = self._prepare(image, roi)
         h, w = idx.shape
-        warped = self._warp(gray, roi, s)
         b = max(2, round(0.05 * max(h, w)))
         border = np.ones((h, w), bool)
         border[b:-b, b:-b] = False
@@ -330,12 +335,8 @@ class AppearanceSegmenter:
             if k in self.last_region and not (self.labels == k + 1).any():
                 boxes += self._label_boxes(self.last_region[k])
         roi = self._roi(image.shape[:2], boxes)
-        s = self._scale(roi)
-        small = self._crop(image, roi, s)
-        idx = _colour_index(small)
-        gray = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+        s, small, idx, gray, warped = self._prepare(image, roi)
         h, w = idx.shape
-        warped = self._warp(gray, roi, s)
         markers = np.zeros((h, w), np.int32)
         union = warped > 0
         parts = sorted(self.fg)
