@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from capture.onnx_models import add_plugin_arguments
+
 PRESETS = {1: "box1", 4: "upper4", 6: "humanoid6"}
 MOTIONS = {"walk": (1.0, 0.0), "fast": (1.6, 0.0), "late": (1.0, 6.0)}  # (speed, start s)
 KEYS = ("parts", "occlusion", "motion", "depth", "rot_err_deg", "trans_err_cm", "mask_iou",
@@ -61,10 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--depth", default="rgbd,mono",
                         help="depth modes: rgbd (the scene's depth), mono (no depth: ground "
                              "plane + PnP)")
-    parser.add_argument("--segmenter", default=None, metavar="ONNX",
-                        help="promptable ONNX segmenter instead of the classical one")
-    parser.add_argument("--tracker", default=None, metavar="ONNX",
-                        help="ONNX point tracker instead of Lucas-Kanade")
+    add_plugin_arguments(parser)
 
 
 def _clicks(labels: np.ndarray, names: tuple[str, ...]):  # noqa: ANN202

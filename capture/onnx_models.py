@@ -122,3 +122,15 @@ class OnnxModel:
 
 def _fmt(shape: tuple) -> str:
     return "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
+
+
+def add_plugin_arguments(parser, depth: bool = False) -> None:  # noqa: ANN001 - argparse
+    """The ONNX plug-in flags shared by the capture commands: --segmenter, --tracker and,
+    with ``depth``, --depth-model."""
+    parser.add_argument("--segmenter", default=None, metavar="ONNX",
+                        help="promptable ONNX segmenter (SAM2-style) instead of the classical one")
+    parser.add_argument("--tracker", default=None, metavar="ONNX",
+                        help="ONNX point tracker instead of Lucas-Kanade")
+    if depth:
+        parser.add_argument("--depth-model", default=None, metavar="ONNX",
+                            help="ONNX metric depth model (else monocular: ground plane + PnP)")

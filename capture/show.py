@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from capture.onnx_models import add_plugin_arguments
 from capture.prompts import add_clicks_argument
 
 
@@ -34,12 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--distance", type=float, default=1.0,
                         help="assumed distance in metres from the camera to the object's base "
                              "when there is no ground calibration (default 1.0)")
-    parser.add_argument("--segmenter", default=None, metavar="ONNX",
-                        help="promptable ONNX segmenter (SAM2-style) instead of the classical one")
-    parser.add_argument("--tracker", default=None, metavar="ONNX",
-                        help="ONNX point tracker instead of Lucas-Kanade")
-    parser.add_argument("--depth-model", default=None, metavar="ONNX",
-                        help="ONNX metric depth model (else monocular: ground plane + PnP)")
+    add_plugin_arguments(parser, depth=True)
 
 
 def _strip(images: list[np.ndarray], caption: list[str]) -> np.ndarray:

@@ -9,11 +9,11 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
+from models.inference import SkeletonOut
 from rt.messages import NUM_JOINTS, BoxFrame, DataMessage
 from rt.worker import Emit, Input, Worker
 
@@ -75,16 +75,6 @@ class CrashOnOpen(Worker):
         raise RuntimeError("this test stage always fails to open")
 
 
-@dataclass
-class _Pose:
-    frame_id: int
-    capture_ns: int
-    positions: np.ndarray
-    rotations: np.ndarray
-    root: np.ndarray
-    contacts: np.ndarray
-
-
 class EchoTestGenerator:
     """TEST DOUBLE, not a motion model: answers every box frame with the rest pose placed at
     the mean box centre, ``hop`` frames at a time (exercises the generator stage's plumbing)."""
@@ -100,7 +90,7 @@ class EchoTestGenerator:
         return cls()
 
     def push(self, frame_id: int, capture_ns: int, corners: np.ndarray,
-             valid: np.ndarray) -> list[_Pose]:
+             valid: np.ndarray) -> list[SkeletonOut]:
         self.pending.append((frame_id, capture_ns, corners.reshape(-1, 3).mean(0)))
         if len(self.pending) < self.hop:
             return []
@@ -108,7 +98,7 @@ class EchoTestGenerator:
         for fid, ns, c in self.pending:
             rot = np.zeros((NUM_JOINTS, 4), np.float32)
             rot[:, 0] = 1
-            out.append(_Pose(fid, ns, np.tile(c, (NUM_JOINTS, 1)).astype(np.float32), rot,
+            out.append(SkeletonOut(fid, ns, np.tile(c, (NUM_JOINTS, 1)).astype(np.float32), rot,
                              c.astype(np.float32), np.zeros(4, bool)))
         self.pending = []
         return out
