@@ -65,18 +65,20 @@ def _backend_fns(folder: Path, threads: int, kind: str) -> dict:
     torch.set_num_threads(threads)
     fns = {}
     if kind == "teacher":
+        import tempfile
+
         from distill.export import export_model, load_teacher
 
         model = load_teacher(folder)
-        onnx_path = folder / "teacher.onnx"
-        if not onnx_path.exists():
-            export_model(model, onnx_path)
+        # exported afresh each run (a cache beside teacher.pt would go stale when it changes)
+        onnx_path = Path(tempfile.mkdtemp(prefix="dancingbox-teacher-")) / "teacher.onnx"
+        export_model(model, onnx_path)
     else:
         from distill.consistency import boundary
         from models.denoiser import BoxMotionModel, DenoiserConfig
 
         meta = json.loads((folder / "student.json").read_text())
-        inner = BoxMotionModel(DenoiserConfig(**meta["denoiser"]), meta["d_box"]).eval()
+        inner = BoxMotionModel(DenoiserConfig.from_dict(meta["denoiser"]), meta["d_box"]).eval()
         inner.load_state_dict(torch.load(folder / "student.pt", map_location="cpu"))
         c = meta["consistency"]
 

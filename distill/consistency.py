@@ -133,8 +133,10 @@ def run(args: argparse.Namespace) -> int:
              for kk, v in sampler.batch(rng, args.batch).items()}
         bsz = b["x0"].shape[0]
         n = torch.randint(0, NUM_STEPS // k - 1, (bsz,))
-        t_n = n * k + 1  # solver grid 1, 21, ...; t = 0 would make the target trivial
-        t_nk = t_n + k
+        # solver grid anchored at the sampler's first step: t_{n+k} in 999, 979, ..., 39 and
+        # t_n = t_{n+k} - k >= 19 (t = 0 would make the target trivial)
+        t_nk = (NUM_STEPS - 1) - n * k
+        t_n = t_nk - k
         noise = torch.randn_like(b["x0"])
         a_nk = ab[t_nk][:, None, None]
         x_nk = a_nk.sqrt() * b["x0"] + (1 - a_nk).sqrt() * noise

@@ -54,7 +54,7 @@ def export_model(model: BoxMotionModel, path: str | Path) -> None:
 def load_teacher(model_dir: str | Path) -> BoxMotionModel:
     d = Path(model_dir)
     cfg = json.loads((d / "teacher.json").read_text())
-    model = BoxMotionModel(DenoiserConfig(**cfg["denoiser"]), cfg["d_box"])
+    model = BoxMotionModel(DenoiserConfig.from_dict(cfg["denoiser"]), cfg["d_box"])
     model.load_state_dict(torch.load(d / "teacher.pt", map_location="cpu"))
     return model.eval()
 

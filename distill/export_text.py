@@ -84,7 +84,9 @@ def quantise_rows(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     w = np.asarray(w, np.float32)
     amax = np.abs(w).max(axis=1)  # (R,)
     scale = (amax.astype(np.float64) / 127.0).astype(np.float32)
-    scale = np.where(scale > 0, scale, np.float32(1.0))  # all-zero or subnormal rows
+    # all-zero rows, and rows so small that the scale would be subnormal (it then loses the
+    # precision the rounding bound needs: hypothesis found w = 2.1e-43): scale 1, q = 0
+    scale = np.where(scale >= np.finfo(np.float32).tiny, scale, np.float32(1.0))
     q = np.clip(np.rint(w / scale[:, None]), -127, 127).astype(np.int8)
     return q, scale
 

@@ -9,7 +9,13 @@ Under ``torchrun`` the same command trains data-parallel (DDP, one process per G
 
 Loss (x0 prediction, MDM): MSE on standardised features + ``w_pos`` x FK joint-position MSE
 + ``w_vel`` x joint-velocity MSE + ``w_foot`` x squared foot velocity where the ground truth
-says the foot is planted; all masked to real (unpadded) frames.
+says the foot is planted; all masked to real (unpadded) frames. Each window's loss is weighted
+by ``clip(SNR_t, 1, snr_gamma)`` (min-SNR weighting with a floor): an x0 loss is tiny at low
+noise whatever the network does, so unweighted training never learns to remove the last bit of
+noise, and that residual noise is what a sampler's final steps leave in the output.
+
+``--init DIR`` warm-starts from an earlier run's weights (``prior.pt`` / ``teacher.pt``) with a
+fresh optimiser and schedule; layers the earlier model lacked keep their (zero) initialisation.
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ DEFAULTS = dict(
     w_foot=2.0,
     text_drop=0.25,  # classifier-free guidance over text
     box_drop=0.1,  # classifier-free guidance over boxes (all boxes dropped)
+    snr_gamma=5.0,  # min-SNR-5 (Hang et al. 2023) upper clip; the floor of 1 keeps high-noise
+    # steps (the few-step student's first step) at full weight
     warmup=500,  # steps of linear warm-up (capped at a tenth of --steps when that is set)
     ckpt_minutes=5.0,  # at most 5 minutes of work lost to an interruption
     val_every=500,  # steps between validation passes
@@ -50,6 +58,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=float, default=DEFAULTS["lr"], help="peak learning rate")
     p.add_argument("--d-model", type=int, default=256, help="transformer width")
     p.add_argument("--layers", type=int, default=4, help="transformer blocks (prior and branch)")
+    p.add_argument("--temporal-kernel", type=int, default=5,
+                   help="frames of the depthwise temporal conv in each block (odd; 0: none)")
+    p.add_argument("--init", default=None,
+                   help="warm-start from the weights in this run folder (prior.pt/teacher.pt)")
     p.add_argument("--seed", type=int, default=0, help="seed for data sampling and init")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: all cores)")
     p.add_argument("--ckpt-minutes", type=float, default=DEFAULTS["ckpt_minutes"],

@@ -95,12 +95,18 @@ class Trainer:
         log(f"[{stage}] {len(clips)} train / {len(val_clips)} val clips loaded in "
             f"{time.time() - t0:.1f} s")
 
-        cfg = DenoiserConfig(d_model=args.d_model, n_layers=args.layers)
+        cfg = DenoiserConfig(d_model=args.d_model, n_layers=args.layers,
+                             temporal_kernel=args.temporal_kernel)
         self.model = BoxMotionModel(cfg, d_box=args.d_model).to(self.device)
+        init = getattr(args, "init", None)
+        if stage == "prior" and init:
+            self._warm_start(self.model.prior, Path(init), "prior")
         if stage == "control":
             prior = torch.load(self.out / "prior.pt", map_location=self.device)
             self.model.prior.load_state_dict(prior)
             self.model.reset_control_from_prior()
+            if init and (Path(init) / "teacher.pt").exists():
+                self._warm_start(self.model, Path(init), "teacher", skip_prefix="prior.")
             self.model.to(self.device)
             self.model.prior.requires_grad_(False)
             params = list(self.model.box_encoder.parameters()) + list(
@@ -125,6 +131,27 @@ class Trainer:
         self.std = torch.tensor(self.norm.std, device=self.device)
 
     # ------------------------------------------------------------------ checkpoints
+    def _warm_start(self, module: torch.nn.Module, init: Path, kind: str,
+                    skip_prefix: str | None = None) -> None:
+        """Load an earlier run's weights into ``module`` where names and shapes match."""
+        src = init / f"{kind}.pt"
+        if kind == "prior" and not src.exists() and (init / "teacher.pt").exists():
+            src = init / "teacher.pt"  # a committed teacher holds the prior as prior.*
+            state = {k[len("prior."):]: v for k, v in torch.load(
+                src, map_location=self.device).items() if k.startswith("prior.")}
+        elif src.exists():
+            state = torch.load(src, map_location=self.device)
+        else:
+            raise FileNotFoundError(f"--init {init}: no {kind}.pt (or teacher.pt) there")
+        own = module.state_dict()
+        keep = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape
+                and not (skip_prefix and k.startswith(skip_prefix))}
+        module.load_state_dict(keep, strict=False)
+        fresh = [k for k in own if k not in keep and not (skip_prefix and k.startswith(
+            skip_prefix))]
+        log(f"[{self.stage}] warm start from {src}: {len(keep)} tensors loaded, "
+            f"{len(fresh)} new ({', '.join(sorted({k.split('.')[-2] for k in fresh})) or '-'})")
+
     def _load_checkpoint(self) -> None:
         ck = torch.load(self.ckpt_path, map_location=self.device, weights_only=False)
         self.model.load_state_dict(ck["model"])
@@ -166,18 +193,20 @@ class Trainer:
             kw = {"corners": b["corners"], "valid": b["valid"]}
         pred = self.net(x_t, t, b["history"], b["hist_mask"], b["text"], b["text_keep"], **kw)
         m = b["frame_mask"]  # (B, T)
+        snr = ab[:, 0, 0] / (1 - ab[:, 0, 0])
+        w = snr.clamp(1.0, DEFAULTS["snr_gamma"])[:, None]  # (B, 1) per-window weight
         mse = (((pred - x0) ** 2).mean(-1) * m).sum() / m.sum()
         p_pred = features_to_positions_torch(pred * self.std + self.mean)  # (B, T, 22, 3)
         p_gt = b["positions"]
-        pos = ((((p_pred - p_gt) ** 2).sum(-1).mean(-1)) * m).sum() / m.sum()
+        pos_err = ((p_pred - p_gt) ** 2).sum(-1).mean(-1)  # (B, T)
         mv = m[:, 1:] * m[:, :-1]
         v_pred, v_gt = p_pred[:, 1:] - p_pred[:, :-1], p_gt[:, 1:] - p_gt[:, :-1]
-        vel = ((((v_pred - v_gt) ** 2).sum(-1).mean(-1)) * mv).sum() / mv.sum()
+        vel_err = ((v_pred - v_gt) ** 2).sum(-1).mean(-1)  # (B, T-1)
         contact = (x0[:, 1:, 135:139] * self.std[135:139] + self.mean[135:139]) > 0.5
-        foot_v = (v_pred[:, :, list(FOOT_JOINTS)] ** 2).sum(-1)  # (B, T-1, 4)
-        foot = (foot_v * contact * mv[..., None]).sum() / mv.sum()
-        total = (mse + DEFAULTS["w_pos"] * pos + DEFAULTS["w_vel"] * vel
-                 + DEFAULTS["w_foot"] * foot)
+        foot_err = ((v_pred[:, :, list(FOOT_JOINTS)] ** 2).sum(-1) * contact).sum(-1)
+        per_frame = ((pred - x0) ** 2).mean(-1) + DEFAULTS["w_pos"] * pos_err  # (B, T)
+        per_step = DEFAULTS["w_vel"] * vel_err + DEFAULTS["w_foot"] * foot_err  # (B, T-1)
+        total = (per_frame * m * w).sum() / m.sum() + (per_step * mv * w).sum() / mv.sum()
         mpjpe = (((p_pred - p_gt) ** 2).sum(-1).sqrt().mean(-1) * m).sum() / m.sum()
         return total, {"loss": total.item(), "mse": mse.item(), "mpjpe_m": mpjpe.item()}
 

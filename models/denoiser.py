@@ -43,6 +43,14 @@ class DenoiserConfig:
     text_dim: int = 384  # all-MiniLM-L6-v2 sentence embeddings
     max_frames: int = 120  # 6 s at 20 fps: longest window the positional table covers
     dropout: float = 0.1
+    temporal_kernel: int = 5  # depthwise conv over frames per block (0: none); 5 frames =
+    # 0.25 s, enough to learn the smoothing that removes residual noise at low diffusion steps
+
+    @classmethod
+    def from_dict(cls, d: dict) -> DenoiserConfig:
+        """Config from a saved ``teacher.json``; files written before ``temporal_kernel``
+        existed describe models without it."""
+        return cls(**{"temporal_kernel": 0, **d})
 
 
 class MotionPrior(nn.Module):
@@ -55,7 +63,8 @@ class MotionPrior(nn.Module):
         self.text_proj = nn.Linear(cfg.text_dim, d)
         self.register_buffer("pos", sinusoidal_positions(cfg.max_frames + 1, d), persistent=False)
         self.blocks = nn.ModuleList(
-            Block(d, cfg.n_heads, cfg.ff_mult, cfg.dropout) for _ in range(cfg.n_layers)
+            Block(d, cfg.n_heads, cfg.ff_mult, cfg.dropout, cfg.temporal_kernel)
+            for _ in range(cfg.n_layers)
         )
         self.ln_out = nn.LayerNorm(d)
         self.out = nn.Linear(d, cfg.motion_dim)

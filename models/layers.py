@@ -34,11 +34,39 @@ class SelfAttention(nn.Module):
         return self.proj(y.transpose(1, 2).reshape(b, n, d))
 
 
-class Block(nn.Module):
-    """Pre-norm transformer block: x + attn(ln(x)), then x + mlp(ln(x))."""
+class TemporalMix(nn.Module):
+    """Depthwise convolution over frames, zero-initialised (so adding it to a trained network
+    changes nothing until it learns). A local smoothing filter is one layer of this, which a
+    transformer otherwise has to assemble from attention over many training steps.
 
-    def __init__(self, d: int, n_heads: int, ff_mult: int = 2, dropout: float = 0.0) -> None:
+    x (B, P + T, d): the first ``prefix`` tokens (conditioning) are passed through untouched.
+    """
+
+    def __init__(self, d: int, kernel: int, prefix: int = 1) -> None:
         super().__init__()
+        assert kernel % 2 == 1, "kernel must be odd (centred, same length)"
+        self.prefix = prefix
+        self.ln = nn.LayerNorm(d)
+        self.conv = nn.Conv1d(d, d, kernel, padding=kernel // 2, groups=d)
+        nn.init.zeros_(self.conv.weight)
+        nn.init.zeros_(self.conv.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        head, frames = x[:, : self.prefix], x[:, self.prefix :]
+        # (B, T, d) -> (B, d, T) for Conv1d, and back
+        mixed = self.conv(self.ln(frames).transpose(1, 2)).transpose(1, 2)
+        return torch.cat([head, frames + mixed], dim=1)
+
+
+class Block(nn.Module):
+    """Pre-norm transformer block: x + attn(ln(x)), then x + mlp(ln(x)); with
+    ``temporal_kernel`` > 0 a :class:`TemporalMix` over frames runs first (sequences over
+    frames only: the box encoder's sequences are sets of boxes and must not get one)."""
+
+    def __init__(self, d: int, n_heads: int, ff_mult: int = 2, dropout: float = 0.0,
+                 temporal_kernel: int = 0) -> None:
+        super().__init__()
+        self.temporal = TemporalMix(d, temporal_kernel) if temporal_kernel else None
         self.ln1 = nn.LayerNorm(d)
         self.attn = SelfAttention(d, n_heads)
         self.ln2 = nn.LayerNorm(d)
@@ -46,6 +74,8 @@ class Block(nn.Module):
         self.drop = nn.Dropout(dropout)
 
     def forward(self, x: torch.Tensor, key_mask: torch.Tensor | None = None) -> torch.Tensor:
+        if self.temporal is not None:
+            x = self.temporal(x)
         x = x + self.drop(self.attn(self.ln1(x), key_mask))
         return x + self.drop(self.mlp(self.ln2(x)))
 

@@ -88,7 +88,7 @@ def test_distill_exports_an_onnx_student_that_matches_torch(trained: Path, tiny_
     from distill.export import example_inputs
     from models.denoiser import BoxMotionModel, DenoiserConfig
 
-    student = BoxMotionModel(DenoiserConfig(**meta["denoiser"]), meta["d_box"]).eval()
+    student = BoxMotionModel(DenoiserConfig.from_dict(meta["denoiser"]), meta["d_box"]).eval()
     student.load_state_dict(torch.load(out / "student.pt"))
     ins = example_inputs(1, 16, 6)
     c = meta["consistency"]

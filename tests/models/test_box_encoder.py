@@ -72,3 +72,4 @@ def test_control_branch_starts_at_zero() -> None:
     assert a.shape == (b, t, 139)
     assert torch.allclose(a, with_boxes)  # zero projections: boxes change nothing yet
     assert np.isfinite(a.numpy()).all()
+

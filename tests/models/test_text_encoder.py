@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -227,6 +227,7 @@ def test_erf_matches_math_erf() -> None:
 @settings(max_examples=50, deadline=None)
 @given(hnp.arrays(np.float32, hnp.array_shapes(min_dims=2, max_dims=2, max_side=16),
                   elements=st.floats(-100, 100, width=32)))
+@example(np.array([[2.14e-43]], np.float32))  # a row whose scale would be subnormal
 def test_quantise_rows_error_bound(w: np.ndarray) -> None:
     q, scale = quantise_rows(w)
     assert q.dtype == np.int8 and scale.shape == (w.shape[0],) and np.all(scale > 0)
