@@ -41,7 +41,9 @@ from models.geometry import (
 class WindowConfig:
     """Defaults, with the reason for each value."""
 
-    delay: int = 2  # frames of look-ahead (latency): 67 ms at 30 fps, enough to reject a spike
+    delay: int = 1  # frames of look-ahead (latency): 33 ms at 30 fps. On the synthetic capture
+    # eval (6 parts, 16 scenarios, RGB-D) delay 1 was as accurate as 2 (mean rotation error
+    # 2.7-8.6 deg against 3.2-8.4 deg); delay 0 was not (15-18 deg)
     past: int = 4  # frames behind the emitted one: smooths LK jitter without lagging motion
     rot_tol_deg: float = 8.0  # a frame further than this from the window's line is an outlier
     trans_tol_m: float = 0.02  # likewise for the translation

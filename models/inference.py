@@ -48,10 +48,37 @@ _INPUTS = {"x_t": 3, "t": 1, "history": 3, "hist_mask": 2, "text": 2, "text_keep
            "corners": 5, "valid": 3}
 
 
-class OnnxDenoiser:
-    """x0 prediction with an exported graph; ``threads`` caps onnxruntime's intra-op threads."""
+#: Environment variable choosing onnxruntime's execution provider: ``auto`` (default: CUDA
+#: when this onnxruntime build has it, else CPU), ``cpu`` or ``cuda``. An environment
+#: variable so that it reaches every stage process of the live graph (``bench --provider``).
+PROVIDER_ENV = "DANCINGBOX_ORT_PROVIDER"
+PROVIDER_CHOICES = ("auto", "cpu", "cuda")
 
-    def __init__(self, path: str | Path, threads: int = 1) -> None:
+
+def session_providers(choice: str | None = None) -> list[str]:
+    """onnxruntime providers for ``choice`` (default: ``$DANCINGBOX_ORT_PROVIDER`` or auto);
+    ValueError naming the problem for an unknown choice or cuda without CUDA."""
+    import os
+
+    import onnxruntime as ort
+
+    choice = (choice or os.environ.get(PROVIDER_ENV) or "auto").lower()
+    if choice not in PROVIDER_CHOICES:
+        raise ValueError(f"execution provider {choice!r}: expected one of {PROVIDER_CHOICES}")
+    cuda = "CUDAExecutionProvider" in ort.get_available_providers()
+    if choice == "cuda" and not cuda:
+        raise ValueError("execution provider cuda: this onnxruntime has no "
+                         "CUDAExecutionProvider (install onnxruntime-gpu on a CUDA machine)")
+    if choice == "cpu" or not cuda:
+        return ["CPUExecutionProvider"]
+    return ["CUDAExecutionProvider", "CPUExecutionProvider"]
+
+
+class OnnxDenoiser:
+    """x0 prediction with an exported graph; ``threads`` caps onnxruntime's intra-op threads;
+    ``provider``: auto | cpu | cuda (:func:`session_providers`)."""
+
+    def __init__(self, path: str | Path, threads: int = 1, provider: str | None = None) -> None:
         import onnxruntime as ort
 
         path = Path(path)
@@ -61,8 +88,11 @@ class OnnxDenoiser:
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
         try:
-            self.session = ort.InferenceSession(str(path), opts,
-                                                providers=ort.get_available_providers())
+            providers = session_providers(provider)
+        except ValueError as e:
+            raise ModelFileError(f"generator model {path}: {e}") from None
+        try:
+            self.session = ort.InferenceSession(str(path), opts, providers=providers)
         except Exception as e:  # onnxruntime raises several private types
             raise ModelFileError(f"generator model {path} cannot be loaded: {e}") from None
         got = {i.name: len(i.shape) for i in self.session.get_inputs()}
@@ -104,12 +134,17 @@ class SkeletonOut:
 
 @dataclass
 class StreamingConfig:
-    history: int = 36  # published frames given as context (1.8 s): enough for gait phase
+    history: int = 8  # published frames given as context (0.4 s). Measured with `dancingbox
+    # bench streaming` (6 val clips): seams stay smoother than whole windows at 8 (jerk 1612 vs
+    # 2311), while longer context lets the model follow its own past over the boxes (coverage
+    # 82 % at 8, 76 % at 12, 68 % at 36)
     hop: int = 1  # new frames per window: 1 -> a window per box frame, no frame held back
+    # (each extra frame of hop adds 50 ms of waiting: p50 8 ms at hop 1, 37 ms at 2, 90 at 4)
     steps: int = 4  # sampler steps per window
     sampler: str = "ddim"  # "ddim" (teacher) or "consistency" (distilled student)
     guidance: bool = True
     seed: int = 0
+    max_catchup: int = 8  # most frames one window may take when frames queue up (0.4 s)
 
 
 class StreamingGenerator:
@@ -126,11 +161,12 @@ class StreamingGenerator:
         self.text = np.zeros(384, np.float32) if text_embedding is None else text_embedding
         self.scale = scale
         self.published: deque[np.ndarray] = deque(maxlen=cfg.history)  # world-frame features
-        self.boxes: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=cfg.history + cfg.hop)
+        span = cfg.history + max(cfg.hop, cfg.max_catchup)  # frames one window may cover
+        self.boxes: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=span)
         self.pending: list[tuple[int, int]] = []  # (frame_id, capture_ns) awaiting output
         # noise per timeline frame, drawn once: a frame sees the same noise in every window it
         # is part of, so successive windows agree and the stream does not flicker
-        self.noise: deque[np.ndarray] = deque(maxlen=cfg.history + cfg.hop)
+        self.noise: deque[np.ndarray] = deque(maxlen=span)
 
     @staticmethod
     def load(model_dir: str | Path = WEIGHTS_DIR / "generator", **kw) -> StreamingGenerator:  # noqa: ANN003
@@ -153,9 +189,13 @@ class StreamingGenerator:
         self.scale = None
 
     def push(self, frame_id: int, capture_ns: int, corners: np.ndarray,
-             valid: np.ndarray) -> list[SkeletonOut]:
+             valid: np.ndarray, generate: bool = True) -> list[SkeletonOut]:
         """Add one box frame (corners (K, 8, 3) world m at puppet scale, valid (K,)); returns
-        the skeleton frames published by this call (``hop`` of them every ``hop`` calls)."""
+        the skeleton frames published by this call (``hop`` of them every ``hop`` calls).
+
+        ``generate=False`` only queues the frame (until ``max_catchup`` frames wait): a caller
+        that finds several frames waiting queues them all and calls :meth:`flush` once, so a
+        backlog costs one window instead of one per frame and latency stays bounded."""
         corners = np.asarray(corners, np.float32)
         valid = np.asarray(valid, bool)
         if corners.ndim != 3 or corners.shape[1:] != (8, 3) or len(corners) > MAX_BOXES:
@@ -173,9 +213,14 @@ class StreamingGenerator:
         self.noise.append(self.rng.standard_normal((self.cfg.steps, MOTION_DIM)).astype(
             np.float32))
         self.pending.append((frame_id, capture_ns))
-        if len(self.pending) < self.cfg.hop:
+        if len(self.pending) < self.cfg.hop or (
+                not generate and len(self.pending) < max(self.cfg.hop, self.cfg.max_catchup)):
             return []
         return self._generate()
+
+    def flush(self) -> list[SkeletonOut]:
+        """Publish every queued frame in one window once at least ``hop`` wait; else []."""
+        return self._generate() if len(self.pending) >= self.cfg.hop else []
 
     def _generate(self) -> list[SkeletonOut]:
         hop = len(self.pending)

@@ -16,7 +16,10 @@ includes any frames the generator holds back (its ``hop``).
 
 The generator needs every frame of its 20 fps timeline, so the input policy is ``all``; to
 keep latency bounded anyway, box frames older than ``max_age_ms`` on arrival are dropped and
-counted (``dropped_stale``). When the model files are absent, :func:`availability` says so
+counted (``dropped_stale``), and live, the frames that arrive together (a backlog after a slow
+window) are queued with ``push(..., generate=False)`` and answered by one window in ``tick``
+(``gen.flush()``; counters ``pushed`` frames in, ``windows`` generated) instead of one window
+each. When the model files are absent, :func:`availability` says so
 and the supervisor leaves this stage out (skeleton latency is then reported as unavailable);
 there is no stand-in generator.
 
@@ -81,7 +84,7 @@ class GeneratorWorker(Worker):
         self.text_encoder = None
         self.max_age_ns = float(params.get("max_age_ms", 250.0)) * 1e6
         self.recent: OrderedDict[tuple[int, int], tuple] = OrderedDict()
-        self.stats = {"dropped_stale": 0, "pushed": 0, "published": 0}
+        self.stats = {"dropped_stale": 0, "pushed": 0, "published": 0, "windows": 0}
 
     def open(self, ctx: WorkerContext) -> None:
         super().open(ctx)
@@ -113,8 +116,22 @@ class GeneratorWorker(Worker):
         while len(self.recent) > 64:
             self.recent.popitem(last=False)
         self.stats["pushed"] += 1
+        if not self.ctx.offline and hasattr(self.gen, "flush"):
+            # answered in tick(), together with any frame that arrived behind it
+            return self._emit(self.gen.push(msg.frame_id, msg.capture_ns, msg.corners,
+                                            msg.valid, generate=False))
+        return self._emit(self.gen.push(msg.frame_id, msg.capture_ns, msg.corners, msg.valid))
+
+    def tick(self) -> Iterable[Emit]:
+        if self.gen is None or not hasattr(self.gen, "flush"):
+            return ()
+        return self._emit(self.gen.flush())
+
+    def _emit(self, outs: list) -> list[Emit]:
+        if outs:
+            self.stats["windows"] += 1
         out: list[Emit] = []
-        for s in self.gen.push(msg.frame_id, msg.capture_ns, msg.corners, msg.valid):
+        for s in outs:
             stamps = self.recent.get((s.frame_id, s.capture_ns), ())
             out.append(("skeleton", SkeletonFrame(
                 frame_id=s.frame_id, capture_ns=s.capture_ns, stamps=stamps,

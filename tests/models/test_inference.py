@@ -21,9 +21,12 @@ SMALL = DenoiserConfig(d_model=64, n_layers=2, n_heads=4, max_frames=48)
 def small_onnx(tmp_path_factory: pytest.TempPathFactory) -> tuple[BoxMotionModel, Path]:
     torch.manual_seed(0)
     model = BoxMotionModel(SMALL, d_box=32).eval()
-    with torch.no_grad():  # make the zero-initialised branch matter
+    with torch.no_grad():  # make the zero-initialised branch and temporal convs matter
         for p in model.control.parameters():
             p.normal_(0, 0.05)
+        for name, p in model.prior.named_parameters():
+            if ".temporal.conv." in name:
+                p.normal_(0, 0.05)
     path = tmp_path_factory.mktemp("onnx") / "generator.onnx"
     export_model(model, path)
     return model, path
@@ -78,6 +81,24 @@ def test_streaming_publishes_hop_frames_and_never_changes_them(
             assert np.allclose(h[0:3], s.root, atol=1e-5)
     assert [s.frame_id for s in published] == list(range(14))
     assert gen.scale is not None and gen.scale > 1.0  # puppet boxes scaled up to human size
+
+
+def test_streaming_backlog_is_one_window_and_continues_the_timeline(
+        small_onnx: tuple[BoxMotionModel, Path]) -> None:
+    _, path = small_onnx
+    cfg = StreamingConfig(history=8, hop=1, steps=2, max_catchup=4)
+    gen = StreamingGenerator(OnnxDenoiser(path), _normalizer(), cfg)
+    assert len(gen.push(0, 0, *_box_frame(0))) == 1
+    for i in range(1, 4):  # a backlog of 3: queued
+        assert gen.push(i, i, *_box_frame(i), generate=False) == []
+    out = gen.flush()
+    assert [s.frame_id for s in out] == [1, 2, 3] and gen.flush() == []
+    early = []
+    for i in range(4, 9):  # more than max_catchup queued: published without waiting for flush
+        early += gen.push(i, i, *_box_frame(i), generate=False)
+    assert [s.frame_id for s in early] == [4, 5, 6, 7]
+    assert [s.frame_id for s in gen.flush()] == [8]
+    assert len(gen.published) == 8  # history is capped, every published frame went in
 
 
 def test_streaming_rejects_bad_box_shapes(small_onnx: tuple[BoxMotionModel, Path]) -> None:

@@ -111,6 +111,34 @@ class EchoTestGenerator:
         self.pending = []
 
 
+class FlushingTestGenerator(EchoTestGenerator):
+    """TEST DOUBLE with StreamingGenerator's queue-then-flush interface: ``push(...,
+    generate=False)`` queues, ``flush()`` answers every queued frame as one window (counted
+    in ``windows``) once ``hop`` wait."""
+
+    def __init__(self, hop: int = 1) -> None:
+        super().__init__(hop)
+        self.windows = 0
+
+    @classmethod
+    def load(cls, model_dir: Any = None) -> FlushingTestGenerator:
+        return cls()
+
+    def push(self, frame_id: int, capture_ns: int, corners: np.ndarray,  # type: ignore[override]
+             valid: np.ndarray, generate: bool = True) -> list[SkeletonOut]:
+        if generate:
+            return super().push(frame_id, capture_ns, corners, valid)
+        self.pending.append((frame_id, capture_ns, corners.reshape(-1, 3).mean(0)))
+        return []
+
+    def flush(self) -> list[SkeletonOut]:
+        if len(self.pending) < self.hop:
+            return []
+        self.windows += 1
+        fid, ns, c = self.pending.pop()
+        return super().push(fid, ns, np.asarray(c, np.float32)[None], np.ones(1, bool))
+
+
 def tick_graph_config(run_dir: str, rate: float = 50.0, relay_delay_s: float = 0.0,
                       **graph: Any):  # noqa: ANN201
     """TickSource -> BoxWorker (real resampler, 20 fps) -> SlowRelay; observed: boxes, relayed."""

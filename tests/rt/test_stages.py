@@ -86,10 +86,10 @@ def test_track_stage_clicks_before_frame_zero_give_boxes(scene, clicks_text) -> 
     masks = [m for s, m in outs if s == "masks"]
     tracks = [m for s, m in outs if s == "tracks"]
     assert len(tracks) == 8 and len(masks) == 8
-    assert [b.frame_id for b in boxes] == list(range(0, 6))  # window delay 2
+    assert [b.frame_id for b in boxes] == list(range(0, 7))  # window delay 1
     b = boxes[-1]
     assert isinstance(b, BoxFrame) and list(b.part_ids) == list(range(scene.num_parts))
-    assert b.stamps[0][0] == "capture" and b.capture_ns == 10**9 + 5 * 33_333_333
+    assert b.stamps[0][0] == "capture" and b.capture_ns == 10**9 + 6 * 33_333_333
     gt = scene.render(b.frame_id).gt.corners
     err = np.linalg.norm(b.corners[b.valid].mean(1) - gt[b.valid].mean(1), axis=1)
     assert b.valid.sum() >= scene.num_parts // 2 and np.median(err) < 0.05
@@ -173,6 +173,23 @@ def test_generator_stage_plumbing_with_a_test_double(tmp_path) -> None:
     assert w.gen.text is None
     w.on_control(Reset(control_id=3))
     assert w.gen.resets == 1
+
+
+def test_generator_stage_answers_a_backlog_with_one_window() -> None:
+    from tests.rt.doubles import FlushingTestGenerator
+
+    w = GeneratorWorker(factory="tests.rt.doubles:FlushingTestGenerator.load",
+                        max_age_ms=10_000)
+    open_worker(w, "generator", offline=False)
+    assert isinstance(w.gen, FlushingTestGenerator)
+    frames = [box_frame(i).with_stamp("box") for i in range(1, 4)]
+    for b in frames:  # three frames arrive in one drained batch: queued, nothing yet
+        assert list(w.process("boxes", b)) == []
+    out = list(w.tick())  # the loop's turn: one window answers all three, in order
+    assert [m.frame_id for _, m in out] == [1, 2, 3]
+    assert [m.stamps for _, m in out] == [b.stamps for b in frames]
+    assert w.gen.windows == 1 and w.counters()["windows"] == 1
+    assert list(w.tick()) == []  # nothing waits: no window
 
 
 def test_generator_availability_names_the_missing_files(tmp_path) -> None:

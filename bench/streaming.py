@@ -1,0 +1,195 @@
+"""``dancingbox bench streaming``: the streaming sampler's seams, latency and quality per setting.
+
+Val clips are streamed box frame by box frame (puppet grouping, 6 boxes, human scale) through
+:class:`models.inference.StreamingGenerator` on onnxruntime, for each ``--hops`` x
+``--histories`` setting, in one run. Per setting:
+
+* **latency** from a box frame's arrival to the publication of its skeleton frame, on a 20 fps
+  arrival timeline: the measured compute time of the push that publishes it, plus the wait for
+  the rest of its hop (a frame that opens a hop of 4 waits for 3 more frames, 150 ms);
+* **seams**: mean joint jerk (m/s^3) over 4-frame stencils that span a window seam (frames
+  published by different windows) against stencils inside one window's new frames (exist from
+  hop 4), and against the inside of whole 40-frame windows sampled in one go (no streaming);
+* **quality**: coverage and MPJPE of the streamed motion against the source clip.
+
+Shapes: clip positions (T, 22, 3) metres; boxes (T, K, 8, 3). Writes JSON rows and a PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+FPS = 20.0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", default="data_cache/mocap20", help="dataset with a val split")
+    p.add_argument("--model", default="models/weights/generator",
+                   help="generator folder (generator.onnx, generator.json, normalizer.npz)")
+    p.add_argument("--clips", type=int, default=6, help="val clips to stream")
+    p.add_argument("--frames", type=int, default=160, help="frames streamed per clip (8 s)")
+    p.add_argument("--hops", type=int, nargs="+", default=[1, 2, 4, 8],
+                   help="hop sizes (new frames per window) to measure")
+    p.add_argument("--histories", type=int, nargs="+", default=[12, 24, 36],
+                   help="history lengths (published frames of context) to measure")
+    p.add_argument("--steps", type=int, default=None,
+                   help="sampler steps (default: the model folder's streaming setting)")
+    p.add_argument("--no-guidance", action="store_true", help="turn box-joint guidance off")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime CPU threads")
+    p.add_argument("--json", default=None, help="write the rows here (and a PNG beside it)")
+
+
+def seam_jerk(positions: np.ndarray, hop: int, fps: float = FPS) -> tuple[float, float]:
+    """Mean jerk over stencils spanning a seam and over stencils inside one hop.
+
+    positions (T, 22, 3) as published, frame 0 opening the first hop. A stencil covers frames
+    i..i+3; it spans a seam when a hop boundary lies between two of its frames.
+    Returns (seam, within); within is NaN when hop < 4 (no stencil fits inside one hop)."""
+    jerk = np.linalg.norm(np.diff(positions, n=3, axis=0) * fps**3, axis=-1).mean(-1)  # (T-3,)
+    i = np.arange(len(jerk))
+    group = np.arange(len(positions)) // hop
+    inside = group[i] == group[i + 3]
+    seam = float(jerk[~inside].mean()) if (~inside).any() else float("nan")
+    within = float(jerk[inside].mean()) if inside.any() else float("nan")
+    return seam, within
+
+
+def load_clips(data: str | Path, n: int, frames: int) -> list[np.ndarray]:
+    """Positions (frames, 22, 3) of the first ``n`` val clips at least ``frames`` long, each
+    shifted so its first root is above the origin."""
+    from distill.dataset import load_dataset
+    from models.skeleton import CANONICAL
+
+    ds = load_dataset(data, "val")
+    out = []
+    for i in range(len(ds.clips)):
+        root = ds.root_translation(i)
+        if len(root) < frames:
+            continue
+        r = root[:frames] - np.array([root[0, 0], 0.0, root[0, 2]])
+        out.append(CANONICAL.fk(ds.rotations(i)[:frames], r)[0])
+        if len(out) == n:
+            break
+    if not out:
+        raise ValueError(f"{data}: no val clip has {frames} frames")
+    return out
+
+
+def stream_clip(gen, corners: np.ndarray, valid: np.ndarray  # noqa: ANN001 - a StreamingGenerator
+                ) -> tuple[np.ndarray, list[float]]:
+    """Push every box frame; returns published positions (T, 22, 3) and per-frame latency ms."""
+    gen.reset()
+    gen.scale = 1.0  # boxes are at human scale already
+    positions, latency = [], []
+    for f in range(len(corners)):
+        t0 = time.perf_counter()
+        outs = gen.push(f, f, corners[f], valid[f])
+        compute = (time.perf_counter() - t0) * 1000
+        for j, o in enumerate(outs):
+            positions.append(o.positions)
+            latency.append(compute + (len(outs) - 1 - j) * 1000 / FPS)
+    return np.stack(positions), latency
+
+
+def whole_window_jerk(gen, boxes: list[np.ndarray], window: int = 40) -> float:  # noqa: ANN001
+    """Jerk inside ``window``-frame windows sampled in one go by the same model, sampler, steps
+    and guidance setting (no streaming, no history): the reference for seams."""
+    from distill.evaluate import generate
+    from models.metrics import jitter
+
+    cw = np.stack([c[s:s + window] for c in boxes
+                   for s in range(0, len(c) - window + 1, window)])  # (N, window, K, 8, 3)
+    vw = np.ones(cw.shape[:3], bool)
+    text = np.zeros((len(cw), 384), np.float32)
+    pos = generate(gen.den, gen.norm, cw, vw, text, gen.cfg.steps, gen.cfg.sampler,
+                   gen.cfg.guidance, np.random.default_rng(0))
+    return float(np.mean([jitter(p) for p in pos]))
+
+
+def run(args: argparse.Namespace) -> int:
+    from distill.proxy_boxes import fit_boxes
+    from models.guidance import coverage
+    from models.inference import OnnxDenoiser, StreamingGenerator
+    from models.metrics import jitter, mpjpe
+
+    clips = load_clips(args.data, args.clips, args.frames)
+    boxes = [fit_boxes(p, "puppet") for p in clips]
+    valid = [np.ones(b.shape[:2], bool) for b in boxes]
+    den = OnnxDenoiser(Path(args.model) / "generator.onnx", threads=args.threads)
+    base = StreamingGenerator.load(args.model)
+    steps = args.steps or base.cfg.steps
+    rows = []
+    print(f"{len(clips)} val clips x {args.frames} frames, {base.cfg.sampler} {steps} steps, "
+          f"guidance {'off' if args.no_guidance else 'on'}")
+    ref = None
+    for history in args.histories:
+        for hop in args.hops:
+            cfg = {"history": history, "hop": hop, "steps": steps,
+                   "guidance": not args.no_guidance}
+            gen = StreamingGenerator(den, base.norm, type(base.cfg)(**{
+                **base.cfg.__dict__, **cfg}))
+            if ref is None:
+                ref = whole_window_jerk(gen, boxes)
+            lat, seams, withins, cov, err, jit, jit_gt = [], [], [], [], [], [], []
+            for p_gt, c, v in zip(clips, boxes, valid, strict=True):
+                pos, ms = stream_clip(gen, c, v)
+                lat += ms
+                s, w = seam_jerk(pos, hop)
+                seams.append(s)
+                withins.append(w)
+                cov.append(coverage(pos, c[: len(pos)], v[: len(pos)]))
+                err.append(mpjpe(pos, p_gt[: len(pos)]))
+                jit.append(jitter(pos))
+                jit_gt.append(jitter(p_gt))
+            row = {**cfg, "latency_ms": {"p50": float(np.percentile(lat, 50)),
+                                         "p95": float(np.percentile(lat, 95)),
+                                         "p99": float(np.percentile(lat, 99)),
+                                         "max": float(np.max(lat)), "n": len(lat)},
+                   "seam_jerk": float(np.mean(seams)),
+                   "within_jerk": float(np.nanmean(withins)) if hop >= 4 else None,
+                   "whole_window_jerk": ref, "jitter": float(np.mean(jit)),
+                   "jitter_gt": float(np.mean(jit_gt)), "coverage": float(np.mean(cov)),
+                   "mpjpe_m": float(np.mean(err))}
+            rows.append(row)
+            w = row["within_jerk"]
+            print(f"history {history:3d} hop {hop:2d}: latency p50 {row['latency_ms']['p50']:6.1f}"
+                  f" p95 {row['latency_ms']['p95']:6.1f} ms | jerk seam {row['seam_jerk']:7.0f}"
+                  f" within {'   n/a' if w is None else f'{w:6.0f}'} whole-window {ref:6.0f}"
+                  f" gt {row['jitter_gt']:4.0f} | coverage {100 * row['coverage']:5.1f} % "
+                  f"mpjpe {100 * row['mpjpe_m']:5.1f} cm", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+        _plot(rows, str(Path(args.json).with_suffix(".png")))
+        print(f"wrote {args.json} and its PNG")
+    return 0
+
+
+def _plot(rows: list[dict], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = [f"h{r['history']}\nhop {r['hop']}" for r in rows]
+    x = np.arange(len(rows))
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    ax[0].bar(x - 0.2, [r["latency_ms"]["p50"] for r in rows], 0.4, label="p50")
+    ax[0].bar(x + 0.2, [r["latency_ms"]["p95"] for r in rows], 0.4, label="p95")
+    ax[0].set_ylabel("box frame arrival -> skeleton published (ms)")
+    ax[1].bar(x - 0.2, [r["seam_jerk"] for r in rows], 0.4, label="across seams")
+    ax[1].bar(x + 0.2, [r["within_jerk"] or np.nan for r in rows], 0.4, label="inside a hop")
+    ax[1].axhline(rows[0]["whole_window_jerk"], color="k", ls="--",
+                  label="inside whole windows (no streaming)")
+    ax[1].axhline(rows[0]["jitter_gt"], color="g", ls=":", label="ground truth")
+    ax[1].set_ylabel("mean joint jerk (m/s^3)")
+    for a in ax:
+        a.set_xticks(x, labels, fontsize=7)
+        a.legend(fontsize=7)
+    fig.suptitle("streaming sampler: latency and seam smoothness per history / hop")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
