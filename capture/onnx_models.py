@@ -44,8 +44,14 @@ class OnnxModel:
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
         opts.log_severity_level = 3
+        from models.inference import session_providers
+
         try:
-            self.session = ort.InferenceSession(self.path, opts, providers=["CPUExecutionProvider"])
+            providers = session_providers()  # $DANCINGBOX_ORT_PROVIDER: auto, cpu or cuda
+        except ValueError as exc:
+            raise ModelError(f"{what} model {self.path!r}: {exc}") from None
+        try:
+            self.session = ort.InferenceSession(self.path, opts, providers=providers)
         except Exception as exc:  # onnxruntime raises several types for bad files
             raise ModelError(
                 f"{what} model {self.path!r} is not a valid ONNX model: {exc}") from None

@@ -532,3 +532,32 @@ def project_points(camera_matrix: np.ndarray, points_cam: np.ndarray) -> np.ndar
     """
     p = np.asarray(points_cam, dtype=np.float64) @ np.asarray(camera_matrix).T
     return p[..., :2] / p[..., 2:3]
+
+
+# --------------------------------------------------------------------------- handedness
+
+
+def world_to_unity_points(p: np.ndarray) -> np.ndarray:
+    """World points/vectors (..., 3) -> Unity's left-handed frame (..., 3): ``(-x, y, z)``.
+
+    Unity: +Y up, +Z forward, +X right, left-handed. The world frame (module docstring) has a
+    character facing +Z with its *left* at +X, so mirroring X keeps up and forward and puts the
+    character's right at Unity's +X. The map is its own inverse (see :func:`unity_to_world_points`).
+    """
+    return np.asarray(p) * np.array([-1.0, 1.0, 1.0])
+
+
+def world_to_unity_quat(q: np.ndarray) -> np.ndarray:
+    """World rotations (..., 4) (w, x, y, z) -> the same rotations in Unity's frame (..., 4).
+
+    With the mirror ``M = diag(-1, 1, 1)`` of :func:`world_to_unity_points`, a rotation R
+    becomes ``M R M``: the axis ``a`` maps to ``M a`` and, the mirror reversing orientation, the
+    angle changes sign, so ``(w, v) -> (w, -M v) = (w, x, -y, -z)``. Unity computes a rotation's
+    matrix with the same (w, x, y, z) formula as :func:`quat_to_matrix`, so
+    ``quat_to_matrix(world_to_unity_quat(q)) == M @ quat_to_matrix(q) @ M``. Its own inverse.
+    """
+    return np.asarray(q) * np.array([1.0, 1.0, -1.0, -1.0])
+
+
+unity_to_world_points = world_to_unity_points
+unity_to_world_quat = world_to_unity_quat

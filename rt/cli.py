@@ -36,6 +36,12 @@ COMMANDS: tuple[Command, ...] = (
             module="rt.live"),
     Command(("process",), "replay a recording or video offline into boxes, BVH and a preview",
             module="rt.process"),
+    Command(("export", "bvh"), "any take (recording, boxes.npz, BVH) -> BVH, with --speed and "
+            "--edit", "rt.export_cmd"),
+    Command(("export", "gltf"), "any take -> glTF 2.0 (.glb/.gltf): joints, skin, animation",
+            "rt.export_gltf_cmd"),
+    Command(("keyframe",), "key poses of the puppet -> SE(3) in-between boxes -> generated "
+            "motion", "rt.keyframe_cmd"),
     Command(("data", "build"), "build the training dataset from mocap", "distill.data_build"),
     Command(("data", "show"), "render a clip's skeleton and proxy boxes", "distill.data_show"),
     Command(("train",), "train the box-conditioned diffusion teacher", "distill.train"),
@@ -46,10 +52,14 @@ COMMANDS: tuple[Command, ...] = (
             "capture.calibrate_cmd"),
     Command(("capture", "eval"), "capture accuracy on synthetic scenes", "capture.eval"),
     Command(("capture", "show"), "draw masks, tracks and boxes on a video", "capture.show"),
-    Command(("bench", "latency"), "end-to-end latency of the live graph", pending_issue=9),
-    Command(("bench", "offline"), "offline throughput on a 10 s clip", pending_issue=9),
+    Command(("bench", "latency"), "end-to-end latency of the live graph", "bench.latency"),
+    Command(("bench", "offline"), "offline throughput on a 10 s clip", "bench.offline"),
     Command(("bench", "generator"), "generator time and quality per step count",
             "bench.generator"),
+    Command(("bench", "streaming"), "streaming sampler seams and latency per hop/history",
+            "bench.streaming"),
+    Command(("bench", "vmc"), "VMC re-timing 20 fps -> 60 Hz: added lag and error per mode",
+            "bench.vmc_rate"),
 )
 
 

@@ -87,13 +87,24 @@ def run(args: argparse.Namespace) -> int:
                              depth=not args.no_depth, window_delay=args.window_delay)
     unavailable = {} if why is None else {"skeleton": why}
     outputs = ["skeleton"] if why is None else ["boxes"]
+    from rt.web.launch import WebError, web_from_args
+
+    try:
+        web = web_from_args(args, names=names, camera=camera, source="synthetic",
+                            record_root=root)
+    except WebError as e:
+        print(f"dancingbox demo: {e}", file=sys.stderr)
+        return 2
     try:
         cfg = graph_config(args, stages)
         report = run_graph(cfg, outputs, unavailable, initial=clicks_to_messages(clicks, 0),
-                           quiet=args.quiet)
+                           quiet=args.quiet, on_start=web.attach if web else None)
     except (ConfigError, TransportError) as e:
         print(f"dancingbox demo: {e}", file=sys.stderr)
         return 2
+    finally:
+        if web is not None:
+            web.stop()
     print_summary(report, outputs, unavailable)
     rec = root / name
     read = ReadReport()

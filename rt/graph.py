@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from rt.config import GraphConfig, StageConfig, load_config
+from rt.config import ConfigError, GraphConfig, StageConfig, load_config
 
 
 def add_graph_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,10 +46,56 @@ def add_graph_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model-dir", default=None,
                    help="generator model folder (default models/weights/generator)")
     p.add_argument("--text", default=None, help="text prompt for the motion model")
+    p.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539",
+                   type=vmc_address, default=None,
+                   help="send the skeleton to a game engine over the VMC protocol (OSC/UDP; "
+                   "--vmc alone: 127.0.0.1:39539)")
+    p.add_argument("--vmc-rate", type=float, default=60.0, metavar="HZ",
+                   help="VMC send rate, the receiver's frame rate (default 60)")
+    p.add_argument("--vmc-mode", choices=("interpolate", "extrapolate", "hold"),
+                   default="interpolate",
+                   help="how VMC fills the frames between the 20 fps poses: interpolate "
+                   "(smooth, +50 ms), extrapolate (no added delay, overshoots) or hold")
+    p.add_argument("--api", metavar="ENDPOINT", nargs="?", const="tcp://127.0.0.1:5599",
+                   default=None,
+                   help="publish the skeleton on a ZeroMQ PUB socket for custom clients "
+                   "(msgpack schema v1, see README; --api alone: tcp://127.0.0.1:5599)")
     p.add_argument("--window-delay", type=int, default=None, metavar="FRAMES",
                    help="look-ahead of the capture's sliding box window in camera frames "
-                   "(default: capture.window's, 2 = 67 ms at 30 fps; 1 halves that latency "
-                   "but rejects fewer tracking spikes)")
+                   "(default: capture.window's, 1 = 33 ms at 30 fps; 2 rejects more tracking "
+                   "spikes for 33 ms more; 0 cannot reject any)")
+    from rt.web.launch import add_web_arguments
+
+    add_web_arguments(p)  # --web [HOST:]PORT, --https [DIR]: the web preview (rt/web)
+
+
+def vmc_address(text: str) -> str:
+    """argparse type of ``--vmc``: a valid ``HOST:PORT`` (normalised), or a clear error."""
+    from rt.publishers.vmc import parse_host_port
+
+    try:
+        host, port = parse_host_port(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+def publish_params(args: argparse.Namespace) -> dict[str, Any]:
+    """The publish stage's VMC / API params from the flags (empty when neither is on); a
+    TransportError for an ``--api`` endpoint that is malformed or remote without
+    ``--allow-remote``, a ConfigError for a ``--vmc-rate`` out of range."""
+    from rt.transport import check_bind
+
+    out: dict[str, Any] = {}
+    if getattr(args, "vmc", None):
+        if not 1.0 <= args.vmc_rate <= 240.0:
+            raise ConfigError(f"--vmc-rate {args.vmc_rate:g}: expected 1 to 240 Hz")
+        out.update(vmc=args.vmc, vmc_rate=args.vmc_rate, vmc_mode=args.vmc_mode)
+    if getattr(args, "api", None):
+        allow = bool(getattr(args, "allow_remote", False))
+        check_bind(args.api, allow)
+        out.update(api=args.api, allow_remote=allow)
+    return out
 
 
 def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
@@ -88,6 +134,15 @@ def graph_config(args: argparse.Namespace, stages: list[StageConfig]) -> GraphCo
         cfg.allow_remote = True
     if getattr(args, "seconds", None) is not None:
         cfg.seconds = float(args.seconds)
+    extra = publish_params(args)
+    if extra:
+        publish = cfg.stage("publish")
+        if publish is None:
+            import sys
+
+            print("--vmc/--api: no skeleton to publish (no generator stage)", file=sys.stderr)
+        else:
+            publish.params = {**publish.params, **extra}
     GraphConfig.__post_init__(cfg)
     return cfg
 

@@ -138,7 +138,11 @@ def run(args: argparse.Namespace) -> int:
     except (PromptError, CommandError, SourceConfigError) as e:
         print(f"dancingbox live: {e}", file=sys.stderr)
         return 2
-    if args.source != "synthetic":  # fail now on a bad path/source, not in a crash loop
+    if args.source == "webrtc" and not args.web:
+        print("dancingbox live: --source webrtc is the web page's camera: add --web PORT",
+              file=sys.stderr)
+        return 2
+    if args.source not in ("synthetic", "webrtc"):  # fail now on a bad path/source
         from rt.sources import build_source
 
         try:
@@ -155,13 +159,24 @@ def run(args: argparse.Namespace) -> int:
                              depth=not args.no_depth, window_delay=args.window_delay)
     unavailable = {} if why is None else {"skeleton": why}
     outputs = ["skeleton"] if why is None else ["boxes"]
+    from rt.web.launch import WebError, web_from_args
+
     try:
-        cfg = graph_config(args, stages)
+        web = web_from_args(args, names=names, camera=camera, source=args.source,
+                            record_root=args.record_root)
+    except WebError as e:
+        print(f"dancingbox live: {e}", file=sys.stderr)
+        return 2
+    try:
+        cfg = graph_config(args, web.adapt_stages(stages) if web else stages)
         report = run_graph(cfg, outputs, unavailable, initial=initial, quiet=args.quiet,
-                           stdin=args.stdin)
+                           stdin=args.stdin, on_start=web.attach if web else None)
     except (ConfigError, TransportError) as e:
         print(f"dancingbox live: {e}", file=sys.stderr)
         return 2
+    finally:
+        if web is not None:
+            web.stop()
     print_summary(report, outputs, unavailable)
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))

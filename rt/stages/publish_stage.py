@@ -1,9 +1,12 @@
 """Publish stage: the graph's outputs to the outside world.
 
-Publishers here: a BVH file of the skeleton stream (``bvh`` param: path, written when the
-stage closes, at ``fps``, default 20). Other publishers (VMC/OSC for game engines, the web
-preview) subscribe to the same streams and slot in as further :class:`Publisher` objects.
-Inputs: ``skeleton`` (every frame, in order).
+Publishers here, each enabled by a param: a BVH file of the skeleton stream (``bvh``: path,
+written when the stage closes, at ``fps``, default 20); VMC for game engines (``vmc``:
+``HOST:PORT``, ``vmc_rate`` Hz, default 60, ``vmc_mode``: interpolate / extrapolate / hold;
+:mod:`rt.publishers.vmc`); the ZeroMQ PUB API (``api``: endpoint, ``allow_remote``;
+:mod:`rt.publishers.zmq_api`). Other publishers (the web preview) slot in as further
+:class:`Publisher` objects. A publisher that fails on a frame is logged and skipped; the
+others, and the graph, go on. Inputs: ``skeleton`` (every frame, in order).
 """
 
 from __future__ import annotations
@@ -53,17 +56,34 @@ class PublishWorker(Worker):
         super().__init__(**params)
         self.publishers: list[Publisher] = []
         self.sent = 0
+        self.failed = 0
 
     def open(self, ctx: WorkerContext) -> None:
         super().open(ctx)
         if self.params.get("bvh"):
             self.publishers.append(BvhPublisher(self.params["bvh"],
                                                 float(self.params.get("fps", 20.0))))
+        if self.params.get("vmc"):
+            from rt.publishers.vmc import DEFAULT_RATE_HZ, VmcPublisher
+
+            self.publishers.append(VmcPublisher(
+                self.params["vmc"], float(self.params.get("vmc_rate", DEFAULT_RATE_HZ)),
+                self.params.get("vmc_mode", "interpolate"), log=ctx.log))
+        if self.params.get("api"):
+            from rt.publishers.zmq_api import ZmqApiPublisher
+
+            self.publishers.append(ZmqApiPublisher(
+                self.params["api"], bool(self.params.get("allow_remote", False))))
 
     def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
         if isinstance(msg, SkeletonFrame):
             for p in self.publishers:
-                p.send(msg)
+                try:
+                    p.send(msg)
+                except (OSError, ValueError) as e:
+                    self.failed += 1
+                    if self.failed in (1, 10, 100, 1000):
+                        self.log(f"{type(p).__name__}: {type(e).__name__}: {e}")
             self.sent += 1
         return ()
 
@@ -72,4 +92,7 @@ class PublishWorker(Worker):
             p.close()
 
     def counters(self) -> dict[str, int]:
-        return {"published": self.sent}
+        out = {"published": self.sent, "publish_errors": self.failed}
+        for p in self.publishers:
+            out.update(getattr(p, "stats", {}))
+        return out
