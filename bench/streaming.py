@@ -18,6 +18,7 @@ Shapes: clip positions (T, 22, 3) metres; boxes (T, K, 8, 3). Writes JSON rows a
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -114,14 +115,13 @@ def whole_window_jerk(gen, boxes: list[np.ndarray], window: int = 40) -> float: 
 def run(args: argparse.Namespace) -> int:
     from distill.proxy_boxes import fit_boxes
     from models.guidance import coverage
-    from models.inference import OnnxDenoiser, StreamingGenerator
+    from models.inference import StreamingGenerator
     from models.metrics import jitter, mpjpe
 
     clips = load_clips(args.data, args.clips, args.frames)
     boxes = [fit_boxes(p, "puppet") for p in clips]
     valid = [np.ones(b.shape[:2], bool) for b in boxes]
-    den = OnnxDenoiser(Path(args.model) / "generator.onnx", threads=args.threads)
-    base = StreamingGenerator.load(args.model)
+    base = StreamingGenerator.load(args.model, threads=args.threads)
     steps = args.steps or base.cfg.steps
     rows = []
     print(f"{len(clips)} val clips x {args.frames} frames, {base.cfg.sampler} {steps} steps, "
@@ -131,8 +131,7 @@ def run(args: argparse.Namespace) -> int:
         for hop in args.hops:
             cfg = {"history": history, "hop": hop, "steps": steps,
                    "guidance": not args.no_guidance}
-            gen = StreamingGenerator(den, base.norm, type(base.cfg)(**{
-                **base.cfg.__dict__, **cfg}))
+            gen = StreamingGenerator(base.den, base.norm, dataclasses.replace(base.cfg, **cfg))
             if ref is None:
                 ref = whole_window_jerk(gen, boxes)
             lat, seams, withins, cov, err, jit, jit_gt = [], [], [], [], [], [], []

@@ -195,7 +195,8 @@ class Trainer:
         m = b["frame_mask"]  # (B, T)
         snr = ab[:, 0, 0] / (1 - ab[:, 0, 0])
         w = snr.clamp(1.0, DEFAULTS["snr_gamma"])[:, None]  # (B, 1) per-window weight
-        mse = (((pred - x0) ** 2).mean(-1) * m).sum() / m.sum()
+        feat_err = ((pred - x0) ** 2).mean(-1)  # (B, T)
+        mse = (feat_err * m).sum() / m.sum()
         p_pred = features_to_positions_torch(pred * self.std + self.mean)  # (B, T, 22, 3)
         p_gt = b["positions"]
         pos_err = ((p_pred - p_gt) ** 2).sum(-1).mean(-1)  # (B, T)
@@ -204,7 +205,7 @@ class Trainer:
         vel_err = ((v_pred - v_gt) ** 2).sum(-1).mean(-1)  # (B, T-1)
         contact = (x0[:, 1:, 135:139] * self.std[135:139] + self.mean[135:139]) > 0.5
         foot_err = ((v_pred[:, :, list(FOOT_JOINTS)] ** 2).sum(-1) * contact).sum(-1)
-        per_frame = ((pred - x0) ** 2).mean(-1) + DEFAULTS["w_pos"] * pos_err  # (B, T)
+        per_frame = feat_err + DEFAULTS["w_pos"] * pos_err  # (B, T)
         per_step = DEFAULTS["w_vel"] * vel_err + DEFAULTS["w_foot"] * foot_err  # (B, T-1)
         total = (per_frame * m * w).sum() / m.sum() + (per_step * mv * w).sum() / mv.sum()
         mpjpe = (((p_pred - p_gt) ** 2).sum(-1).sqrt().mean(-1) * m).sum() / m.sum()

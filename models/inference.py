@@ -169,13 +169,15 @@ class StreamingGenerator:
         self.noise: deque[np.ndarray] = deque(maxlen=span)
 
     @staticmethod
-    def load(model_dir: str | Path = WEIGHTS_DIR / "generator", **kw) -> StreamingGenerator:  # noqa: ANN003
-        """From a folder with ``generator.onnx``, ``normalizer.npz`` and ``generator.json``."""
+    def load(model_dir: str | Path = WEIGHTS_DIR / "generator", threads: int = 1,
+             **kw) -> StreamingGenerator:  # noqa: ANN003
+        """From a folder with ``generator.onnx``, ``normalizer.npz`` and ``generator.json``;
+        ``threads``: onnxruntime intra-op threads."""
         d = Path(model_dir)
         meta = json.loads((d / "generator.json").read_text()) if (d / "generator.json").exists() \
             else {}
         cfg = StreamingConfig(**{**meta.get("streaming", {}), **kw.pop("cfg", {})})
-        return StreamingGenerator(OnnxDenoiser(d / "generator.onnx"),
+        return StreamingGenerator(OnnxDenoiser(d / "generator.onnx", threads=threads),
                                   Normalizer.load(d / "normalizer.npz"), cfg, **kw)
 
     def set_text(self, embedding: np.ndarray | None) -> None:
@@ -213,8 +215,8 @@ class StreamingGenerator:
         self.noise.append(self.rng.standard_normal((self.cfg.steps, MOTION_DIM)).astype(
             np.float32))
         self.pending.append((frame_id, capture_ns))
-        if len(self.pending) < self.cfg.hop or (
-                not generate and len(self.pending) < max(self.cfg.hop, self.cfg.max_catchup)):
+        wait_for = self.cfg.hop if generate else max(self.cfg.hop, self.cfg.max_catchup)
+        if len(self.pending) < wait_for:
             return []
         return self._generate()
 

@@ -94,6 +94,10 @@ class EchoTestGenerator:
         self.pending.append((frame_id, capture_ns, corners.reshape(-1, 3).mean(0)))
         if len(self.pending) < self.hop:
             return []
+        return self._answer()
+
+    def _answer(self) -> list[SkeletonOut]:
+        """Every pending frame, in order, as the rest pose at its box centre."""
         out = []
         for fid, ns, c in self.pending:
             rot = np.zeros((NUM_JOINTS, 4), np.float32)
@@ -135,8 +139,7 @@ class FlushingTestGenerator(EchoTestGenerator):
         if len(self.pending) < self.hop:
             return []
         self.windows += 1
-        fid, ns, c = self.pending.pop()
-        return super().push(fid, ns, np.asarray(c, np.float32)[None], np.ones(1, bool))
+        return self._answer()
 
 
 def tick_graph_config(run_dir: str, rate: float = 50.0, relay_delay_s: float = 0.0,
