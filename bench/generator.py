@@ -79,7 +79,8 @@ def _backend_fns(folder: Path, threads: int, kind: str) -> dict:
 
         meta = json.loads((folder / "student.json").read_text())
         inner = BoxMotionModel(DenoiserConfig.from_dict(meta["denoiser"]), meta["d_box"]).eval()
-        inner.load_state_dict(torch.load(folder / "student.pt", map_location="cpu"))
+        inner.load_state_dict(torch.load(folder / "student.pt", map_location="cpu",
+                                         weights_only=True))
         c = meta["consistency"]
 
         def model(x_t, t, *cond):  # noqa: ANN001, ANN002, ANN202

@@ -38,10 +38,12 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rt.graph import add_graph_arguments
+from rt.graph import add_graph_arguments, print_summary
 
 #: --overload: the synthetic scene at this rate and size (2x the normal 30 fps, 3x the pixels).
 OVERLOAD = {"fps": 60.0, "width": 1280, "height": 720}
@@ -51,15 +53,19 @@ STARTUP_TIMEOUT_S = 60.0
 DROP_KEYS = ("dropped", "source_dropped", "dropped_stale", "rejected", "errors", "restarts")
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser, *, overload: bool = True) -> None:
+    """The flags of a benchmark run of the live graph; ``overload``: with ``--overload``
+    (``bench soak`` reuses the rest and has its own ``--rate-mult``)."""
     from rt.live import add_source_arguments
 
     add_source_arguments(p)
     p.add_argument("--clicks", default=None,
                    help="part clicks on frame 0 (needed for webcam/file sources; the synthetic "
                    "scene is clicked from its ground truth like the demo)")
-    p.add_argument("--overload", action="store_true",
-                   help="synthetic source at 60 fps, 1280x720: faster than the graph processes")
+    if overload:
+        p.add_argument("--overload", action="store_true",
+                       help="synthetic source at 60 fps, 1280x720: faster than the graph "
+                       "processes")
     p.add_argument("--provider", choices=("auto", "cpu", "cuda"), default="auto",
                    help="onnxruntime execution provider for the generator (auto: CUDA when "
                    "this onnxruntime has it, else CPU)")
@@ -71,25 +77,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.set_defaults(seconds=20.0, json="bench-latency.json")
 
 
-def _fail(msg: str) -> int:
-    print(f"dancingbox bench latency: {msg}", file=sys.stderr)
+def _fail(msg: str, command: str = "latency") -> int:
+    print(f"dancingbox bench {command}: {msg}", file=sys.stderr)
     return 2
 
 
+@dataclass
+class Measured:
+    """One finished run of the live graph: the supervisor's report and what watched it."""
+
+    report: dict[str, Any]
+    watch: dict[str, Any]  # sup, timeline, monitor, startup_s (and what the clock added)
+    src: dict[str, Any]
+    providers: list[str]
+    outputs: list[str]
+    unavailable: dict[str, str]
+
+
 def run(args: argparse.Namespace) -> int:
+    got = measure(args, lambda sup, watch: _stop_after(sup, watch, args.seconds))
+    if isinstance(got, int):
+        return got
+    result = bench_report(args, got.report, got.watch, got.src, got.providers, got.outputs,
+                          got.unavailable)
+    print_summary(got.report, got.outputs, got.unavailable)
+    _print_extra(result)
+    write_outputs(result, args)
+    return 0
+
+
+def measure(args: argparse.Namespace, clock: Callable[[Any, dict[str, Any]], None], *,
+            command: str = "latency", rss_every_s: float = 0.0) -> Measured | int:
+    """Run the live graph the flags describe until ``clock(sup, watch)`` (run on a thread
+    once the graph started; it must set ``sup.stop_event``) ends it; the exit code 2 (with
+    the reason on stderr, naming ``bench <command>``) when it cannot run.
+    ``rss_every_s``: the process monitor also keeps a current-RSS series (see
+    :class:`bench.monitor.ProcMonitor`)."""
     from capture.prompts import PromptError, parse_clicks
     from models.inference import PROVIDER_ENV, session_providers
     from rt.config import ConfigError
     from rt.control import CommandError, clicks_to_messages
     from rt.demo import scripted_clicks
-    from rt.graph import graph_config, print_summary, standard_stages
+    from rt.graph import graph_config, standard_stages
     from rt.live import generator_status, run_graph, source_params
     from rt.sources import SourceConfigError, build_source, known_camera, synthetic_scene
     from rt.transport import TransportError
 
-    if args.overload:
+    if getattr(args, "overload", False):
         if args.source != "synthetic":
-            return _fail("--overload drives the synthetic source; drop --source")
+            return _fail("--overload drives the synthetic source; drop --source", command)
         for key, value in OVERLOAD.items():
             setattr(args, key, getattr(args, key) or value)
     src = source_params(args)
@@ -106,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         if args.source != "synthetic":
             build_source(src)  # a bad path fails now, not in a crash loop
     except (ValueError, PromptError, CommandError, SourceConfigError) as e:
-        return _fail(str(e))
+        return _fail(str(e), command)
     os.environ[PROVIDER_ENV] = args.provider  # the stage processes inherit it
     why = generator_status(args.model_dir)
     stages = standard_stages(src, camera=camera, part_names=names, generator=why is None,
@@ -125,9 +161,10 @@ def run(args: argparse.Namespace) -> int:
             lambda: {**sup.pids(), "supervisor": os.getpid()},
             lambda: {"input": sup.report.counter("capture", "sent"),
                      "source": sup.report.counter("capture", "captured")
-                     + sup.report.counter("capture", "source_dropped")}).start()
-        threading.Thread(target=_stop_after, args=(sup, watch, args.seconds),
-                         name="bench-clock", daemon=True).start()
+                     + sup.report.counter("capture", "source_dropped")},
+            rss_every_s=rss_every_s).start()
+        threading.Thread(target=clock, args=(sup, watch), name="bench-clock",
+                         daemon=True).start()
 
     try:
         cfg = graph_config(args, stages)
@@ -135,35 +172,39 @@ def run(args: argparse.Namespace) -> int:
         report = run_graph(cfg, outputs, unavailable, initial=initial, quiet=args.quiet,
                            on_start=on_start)
     except (ConfigError, TransportError) as e:
-        return _fail(str(e))
+        return _fail(str(e), command)
     finally:
         if "monitor" in watch:
             watch["monitor"].stop()
     if "sup" not in watch:
-        return _fail("the graph did not start")
-    result = bench_report(args, report, watch, src, providers, outputs, unavailable)
-    print_summary(report, outputs, unavailable)
-    _print_extra(result)
-    write_outputs(result, args)
-    return 0
+        return _fail("the graph did not start", command)
+    return Measured(report, watch, src, providers, outputs, unavailable)
 
 
 def _stop_after(sup, watch: dict[str, Any], seconds: float) -> None:  # noqa: ANN001
     """Stop the graph ``seconds`` after its first measured output (the camera-rate boxes)
     arrived -- start-up (the stage processes' imports, the scene, the first prompt) is not
     part of the measurement -- or after :data:`STARTUP_TIMEOUT_S` without one."""
+    if wait_first_output(sup, watch):
+        sup.stop_event.wait(seconds)
+        sup.stop_event.set()
+
+
+def wait_first_output(sup, watch: dict[str, Any], command: str = "latency") -> bool:  # noqa: ANN001
+    """Wait for the first measured output of the graph; sets ``watch["startup_s"]`` and
+    returns True, or False when the graph was stopped first or (stopping it) when no output
+    came within :data:`STARTUP_TIMEOUT_S`."""
     t0 = time.monotonic()
     while not any(watch["timeline"].samples.values()):
         if sup.stop_event.wait(0.05):
-            return
+            return False
         if time.monotonic() - t0 > STARTUP_TIMEOUT_S:
-            print(f"bench latency: no output after {STARTUP_TIMEOUT_S:g} s; stopping",
+            print(f"bench {command}: no output after {STARTUP_TIMEOUT_S:g} s; stopping",
                   file=sys.stderr)
             sup.stop_event.set()
-            return
+            return False
     watch["startup_s"] = round(time.monotonic() - t0, 2)
-    sup.stop_event.wait(seconds)
-    sup.stop_event.set()
+    return True
 
 
 def bench_report(args: argparse.Namespace, report: dict[str, Any], watch: dict[str, Any],
@@ -184,7 +225,8 @@ def bench_report(args: argparse.Namespace, report: dict[str, Any], watch: dict[s
                      if sup.report.counter(stage, k)} for stage in sup.children}
     return {
         "benchmark": "latency",
-        "label": args.label or ("overload" if args.overload else "normal"),
+        "label": args.label or ("overload" if getattr(args, "overload", False)
+                                else "normal"),
         "source": src, "seconds": args.seconds, "startup_s": watch.get("startup_s"),
         "duration_s": report["duration_s"],
         "provider": args.provider, "onnxruntime_providers": providers,
@@ -243,7 +285,10 @@ def run_figure(result: dict[str, Any], x_max_ms: float | None = None):  # noqa: 
                           second=second)
 
 
-def write_outputs(result: dict[str, Any], args: argparse.Namespace) -> None:
+def write_outputs(result: dict[str, Any], args: argparse.Namespace,
+                  figure: Callable[[dict[str, Any], float | None], Any] | None = None) -> None:
+    """Write ``--json`` and the PNG beside it (or ``--png``): ``figure(result, y_max)``, the
+    latency figure by default."""
     from bench.plots import save_png
 
     out = Path(args.json)
@@ -251,5 +296,5 @@ def write_outputs(result: dict[str, Any], args: argparse.Namespace) -> None:
     result["png"] = str(png)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
-    save_png(run_figure(result, args.plot_max_ms), png)
+    save_png((figure or run_figure)(result, args.plot_max_ms), png)
     print(f"wrote {out} and {png}")

@@ -4,7 +4,8 @@
 :class:`ProcMonitor` samples ``/proc/<pid>/stat`` (utime + stime, clock ticks) and
 ``/proc/<pid>/status`` (``VmHWM``: the process's peak resident set) of every stage process
 and the supervisor every ``period_s`` seconds on a thread; a restarted stage's lives are
-added up (CPU) or maxed (peak RSS). :class:`Timeline` wraps a
+added up (CPU) or maxed (peak RSS); on request (``rss_every_s``, for ``bench soak``) it also
+keeps each process's current RSS (``VmRSS``) over time. :class:`Timeline` wraps a
 :class:`rt.latency.LatencyReport` so each glass-to sample also keeps its arrival time (the
 report itself keeps only the last few seconds' times), for the latency-over-time plot.
 """
@@ -17,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
@@ -38,6 +40,41 @@ def read_proc(pid: int) -> tuple[float, float] | None:
     return cpu_s, hwm_kb / 1024.0
 
 
+def read_rss_mb(pid: int) -> float | None:
+    """Current resident set (``VmRSS``) of ``pid`` in MiB, or None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            status = f.read()
+    except OSError:
+        return None
+    return next((int(line.split()[1]) / 1024.0 for line in status.splitlines()
+                 if line.startswith("VmRSS:")), 0.0)
+
+
+def children_of(pid: int) -> list[int]:
+    """Direct children of ``pid`` (from /proc/*/stat; no psutil)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            out.append(int(entry))
+    return out
+
+
+def alive(pid: int) -> bool:
+    """True while ``pid`` exists and is not a zombie."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
 @dataclass
 class _Proc:
     pid: int | None = None
@@ -51,18 +88,22 @@ class _Proc:
 class ProcMonitor:
     """Samples the processes ``pids()`` names (``{name: pid}``) until :meth:`stop`; also the
     rates of the cumulative counters ``counters()`` returns (e.g. frames sent), first to last
-    change while monitored."""
+    change while monitored. With ``rss_every_s`` > 0 it also keeps every process's current
+    RSS at most that often: ``rss[name]`` = [(time.monotonic() s, MiB), ...]."""
 
     pids: Callable[[], dict[str, int]]
     counters: Callable[[], dict[str, int]] = dict
     period_s: float = 0.5
     procs: dict[str, _Proc] = field(default_factory=dict)
+    rss_every_s: float = 0.0
+    rss: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="proc-monitor", daemon=True)
         self._t0 = self._t_last = time.monotonic()
         self._rates: dict[str, list[tuple[float, int]]] = {}  # key -> [first, last]
+        self._rss_last = -float("inf")
 
     def start(self) -> ProcMonitor:
         self._t0 = time.monotonic()
@@ -72,7 +113,8 @@ class ProcMonitor:
 
     def sample(self) -> None:
         now = time.monotonic()
-        for name, pid in self.pids().items():
+        pids = self.pids()
+        for name, pid in pids.items():
             p = self.procs.setdefault(name, _Proc())
             got = read_proc(pid)
             if got is None:
@@ -85,6 +127,13 @@ class ProcMonitor:
                 p.used_s += got[0] - p.last_cpu_s
             p.last_cpu_s = got[0]
             p.peak_rss_mb = max(p.peak_rss_mb, got[1])
+        due = self.rss_every_s - self.period_s / 2  # the ticks jitter: sample on the nearest
+        if self.rss_every_s > 0 and now - self._rss_last >= due:
+            self._rss_last = now
+            for name, pid in pids.items():
+                mb = read_rss_mb(pid)
+                if mb is not None:
+                    self.rss.setdefault(name, []).append((now, mb))
         for key, value in self.counters().items():
             if value <= 0:
                 continue

@@ -3,7 +3,8 @@ PNGs on a runtime-only install (matplotlib is in the ``train`` extra only).
 
 :func:`latency_figure` draws one run: a histogram of glass-to-output latency (left) and the
 latency of every output frame over time (right), with p50/p95 lines and a title line of
-figures. Images are (H, W, 3) uint8 BGR.
+figures; :func:`lines_figure` a line chart of a few named series (``bench soak``: p95 per
+bucket, RSS per process). Images are (H, W, 3) uint8 BGR.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 WHITE = (255, 255, 255)
 INK = (40, 40, 40)
 GRID = (225, 225, 225)
+GRID_DARK = (150, 150, 150)
 BLUE = (180, 110, 30)
 ORANGE = (20, 130, 240)
 RED = (50, 50, 210)
@@ -130,6 +132,59 @@ def latency_figure(samples: Sequence[tuple[float, float]], title: str, *,
         over.text(second[0], (width // 2 + 70, 108), 0.42, ORANGE)
     if target_ms is not None and target_ms < top:
         over.hline(target_ms, RED, f"goal {target_ms:g}")
+    return img
+
+
+#: Line colours (BGR) of :func:`lines_figure`, in series order.
+PALETTE = (BLUE, ORANGE, RED, (60, 160, 60), (150, 80, 160), (40, 90, 140), (160, 160, 40),
+           (120, 120, 120))
+
+
+def lines_figure(series: Sequence[tuple[str, Sequence[tuple[float, float]]]], title: str, *,
+                 xlabel: str, ylabel: str, hline: tuple[float, str] | None = None,
+                 vline: tuple[float, str] | None = None,
+                 xlim: tuple[float, float] | None = None,
+                 ylim: tuple[float, float] | None = None, markers: bool = False,
+                 size: tuple[int, int] = (1200, 400)) -> np.ndarray:
+    """A line chart: ``series`` = (name, [(x, y), ...]) each, drawn in :data:`PALETTE` order
+    with a legend at the right; ``hline`` = (y, label) / ``vline`` = (x, label): reference
+    lines; ``xlim``: the x range (default: the data's); ``ylim``: the y range (default 0 (or
+    the lowest y) to a round value above the highest); ``markers``: a dot on every point (for
+    a few points, e.g. one per bucket)."""
+    width, height = size
+    img = np.full((height, width, 3), 255, np.uint8)
+    cv2.putText(img, title, (20, 28), FONT, 0.5, INK, 1, cv2.LINE_AA)
+    pts = [(float(x), float(y)) for _, xy in series for x, y in xy if math.isfinite(y)]
+    if not pts:
+        cv2.putText(img, "no data", (40, height // 2), FONT, 0.8, RED, 2)
+        return img
+    xs, ys = [x for x, _ in pts], [y for _, y in pts]
+    if ylim is None:
+        lo = min(0.0, min(ys))
+        hi = max([*ys, *([hline[0]] if hline else [])])
+        step = tick_step(lo, hi)
+        ylim = (lo, step * math.ceil(max(hi, lo + 1e-6) * 1.05 / step))
+    if xlim is None:
+        xlim = (min(xs), max(xs) if max(xs) > min(xs) else min(xs) + 1.0)
+    legend_w = 190
+    ax = Axes(img, (70, 60, width - 110 - legend_w, height - 120), xlim, ylim, title="",
+              xlabel=xlabel, ylabel=ylabel)
+    if hline is not None:
+        ax.hline(hline[0], INK, hline[1])
+    if vline is not None:
+        ax.vline(vline[0], GRID_DARK, vline[1])
+    for k, (name, xy) in enumerate(series):
+        color = PALETTE[k % len(PALETTE)]
+        good = [(x, y) for x, y in xy if math.isfinite(y)]
+        line = np.array([ax.px(x, y) for x, y in good], np.int32).reshape(-1, 1, 2)
+        if len(good) > 1:
+            cv2.polylines(img, [line], False, color, 2, cv2.LINE_AA)
+        if markers or len(good) == 1:
+            for c in line.reshape(-1, 2):
+                cv2.circle(img, (int(c[0]), int(c[1])), 4, color, -1, cv2.LINE_AA)
+        y = 75 + 20 * k
+        cv2.line(img, (width - legend_w - 10, y - 4), (width - legend_w + 14, y - 4), color, 3)
+        ax.text(name, (width - legend_w + 20, y), 0.45, color)
     return img
 
 

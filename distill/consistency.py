@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
 
     from distill.export import load_teacher
     from distill.train import log
-    from distill.trainer import box_synthesizer, load_clips
+    from distill.trainer import box_synthesizer, load_clips, load_weights, plain
     from distill.windows import WindowSampler
     from models.diffusion import ALPHA_BAR, NUM_STEPS
     from models.motion_repr import Normalizer, features_to_positions_torch
@@ -102,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     step, elapsed, history = 0, 0.0, []
     ckpt = out / "ckpt_student.pt"
     if ckpt.exists() and not args.no_resume:
-        ck = torch.load(ckpt, weights_only=False)
+        ck = load_weights(ckpt)
         student.load_state_dict(ck["student"])
         target.load_state_dict(ck["target"])
         opt.load_state_dict(ck["opt"])
@@ -120,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
     def save() -> None:
         torch.save({"student": student.state_dict(), "target": target.state_dict(),
                     "opt": opt.state_dict(), "step": step, "elapsed": elapsed,
-                    "history": history, "rng": rng.bit_generator.state}, ckpt.with_suffix(".tmp"))
+                    "history": plain(history), "rng": rng.bit_generator.state},
+                   ckpt.with_suffix(".tmp"))
         ckpt.with_suffix(".tmp").replace(ckpt)
 
     log(f"[distill] guidance scale {w}, skip {k}, budget {args.minutes:.0f} min")

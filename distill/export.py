@@ -55,7 +55,7 @@ def load_teacher(model_dir: str | Path) -> BoxMotionModel:
     d = Path(model_dir)
     cfg = json.loads((d / "teacher.json").read_text())
     model = BoxMotionModel(DenoiserConfig.from_dict(cfg["denoiser"]), cfg["d_box"])
-    model.load_state_dict(torch.load(d / "teacher.pt", map_location="cpu"))
+    model.load_state_dict(torch.load(d / "teacher.pt", map_location="cpu", weights_only=True))
     return model.eval()
 
 

@@ -59,6 +59,25 @@ def fit_normalizer(clips: list[ClipArrays], window: int, rng: np.random.Generato
     return Normalizer.fit(np.concatenate(feats))
 
 
+
+def load_weights(path: str | Path, device: str | torch.device = "cpu"):  # noqa: ANN201
+    """``torch.load`` that runs no code from the file (``weights_only=True``): tensors, plain
+    containers and numbers only. NumPy scalars (older checkpoints kept some in their history)
+    are allowed as the plain data they are."""
+    scalar = np._core.multiarray.scalar
+    dtypes = [type(np.dtype(t)) for t in (np.float32, np.float64, np.int64)]
+    with torch.serialization.safe_globals([scalar, np.dtype, *dtypes]):
+        return torch.load(path, map_location=device, weights_only=True)
+
+
+def plain(value):  # noqa: ANN001, ANN201 - JSON-like data
+    """``value`` with NumPy scalars turned into Python numbers (checkpoints stay plain data)."""
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [plain(v) for v in value]
+    return value.item() if isinstance(value, np.generic) else value
+
 class Trainer:
     def __init__(self, args: argparse.Namespace, stage: str) -> None:
         self.args = args
@@ -102,7 +121,7 @@ class Trainer:
         if stage == "prior" and init:
             self._warm_start(self.model.prior, Path(init), "prior")
         if stage == "control":
-            prior = torch.load(self.out / "prior.pt", map_location=self.device)
+            prior = load_weights(self.out / "prior.pt", self.device)
             self.model.prior.load_state_dict(prior)
             self.model.reset_control_from_prior()
             if init and (Path(init) / "teacher.pt").exists():
@@ -137,10 +156,10 @@ class Trainer:
         src = init / f"{kind}.pt"
         if kind == "prior" and not src.exists() and (init / "teacher.pt").exists():
             src = init / "teacher.pt"  # a committed teacher holds the prior as prior.*
-            state = {k[len("prior."):]: v for k, v in torch.load(
-                src, map_location=self.device).items() if k.startswith("prior.")}
+            state = {k[len("prior."):]: v for k, v in load_weights(src, self.device).items()
+                     if k.startswith("prior.")}
         elif src.exists():
-            state = torch.load(src, map_location=self.device)
+            state = load_weights(src, self.device)
         else:
             raise FileNotFoundError(f"--init {init}: no {kind}.pt (or teacher.pt) there")
         own = module.state_dict()
@@ -153,7 +172,7 @@ class Trainer:
             f"{len(fresh)} new ({', '.join(sorted({k.split('.')[-2] for k in fresh})) or '-'})")
 
     def _load_checkpoint(self) -> None:
-        ck = torch.load(self.ckpt_path, map_location=self.device, weights_only=False)
+        ck = load_weights(self.ckpt_path, self.device)
         self.model.load_state_dict(ck["model"])
         self.opt.load_state_dict(ck["opt"])
         self.step, self.elapsed, self.history = ck["step"], ck["elapsed"], ck["history"]
@@ -166,7 +185,8 @@ class Trainer:
             return
         tmp = self.ckpt_path.with_suffix(".tmp")
         torch.save({"model": self.model.state_dict(), "opt": self.opt.state_dict(),
-                    "step": self.step, "elapsed": self.elapsed, "history": self.history,
+                    "step": self.step, "elapsed": self.elapsed,
+                    "history": plain(self.history),
                     "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state()},
                    tmp)
         os.replace(tmp, self.ckpt_path)  # atomic: a crash never leaves a half checkpoint

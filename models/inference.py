@@ -3,12 +3,16 @@
 :class:`OnnxDenoiser` runs an exported generator graph (``distill/export.py``): inputs
 ``x_t (B,T,139) f32, t (B,) i64, history (B,T,139) f32, hist_mask (B,T) f32, text (B,384) f32,
 text_keep (B,) f32, corners (B,T,K,8,3) f32, valid (B,T,K) bool`` -> ``x0 (B,T,139) f32``
-(standardised features, :mod:`models.motion_repr`).
+(standardised features, :mod:`models.motion_repr`). Opening checks the file against that
+contract (names, element types, ranks, fixed sizes): a missing, non-ONNX or wrong-shaped file
+is a :class:`ModelFileError` naming the file and the expected vs found shape.
 
 :class:`StreamingGenerator` turns box frames arriving one by one (20 fps) into skeleton frames:
 it keeps a sliding window of ``history`` published frames plus ``hop`` new ones, samples the
 window with the published frames given as known history (they are never changed), optionally
-applies box-joint guidance to the new frames, and publishes the new frames. Box frames are in
+applies box-joint guidance to the new frames, and publishes the new frames. A box with NaN or
+infinite corners counts as missing (``masked_boxes``); a window that comes out non-finite is
+not published and restarts the history (``dropped_frames``, logged). Box frames are in
 the capture world frame at puppet scale; the generator scales them to human size (see
 :func:`puppet_scale`) and places the motion back in the capture world at human scale.
 """
@@ -16,6 +20,7 @@ the capture world frame at puppet scale; the generator scales them to human size
 from __future__ import annotations
 
 import json
+import logging
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +39,7 @@ from models.motion_repr import (
 )
 from models.skeleton import CANONICAL, NUM_JOINTS
 
+log = logging.getLogger(__name__)
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 #: Height of the union of a human's proxy boxes (toes to head top, with margins), metres.
 HUMAN_BOX_HEIGHT_M = 1.80
@@ -44,8 +50,38 @@ class ModelFileError(ValueError):
     """A generator model file is missing, unreadable or has the wrong inputs/outputs."""
 
 
-_INPUTS = {"x_t": 3, "t": 1, "history": 3, "hist_mask": 2, "text": 2, "text_keep": 1,
-           "corners": 5, "valid": 3}
+TEXT_DIM = 384  # models.text_encoder.EMBED_DIM
+#: The exported graph's contract (distill/export.py): name -> (element type, shape); a string
+#: dimension is any size, an int must match (a dynamic dimension in the file matches anything).
+_INPUTS: dict[str, tuple[str, tuple[int | str, ...]]] = {
+    "x_t": ("float", ("B", "T", MOTION_DIM)), "t": ("int64", ("B",)),
+    "history": ("float", ("B", "T", MOTION_DIM)), "hist_mask": ("float", ("B", "T")),
+    "text": ("float", ("B", TEXT_DIM)), "text_keep": ("float", ("B",)),
+    "corners": ("float", ("B", "T", "K", 8, 3)), "valid": ("bool", ("B", "T", "K"))}
+_OUTPUTS: dict[str, tuple[str, tuple[int | str, ...]]] = {
+    "x0": ("float", ("B", "T", MOTION_DIM))}
+
+
+def _fmt(shape: tuple | list) -> str:
+    return "(" + ", ".join("?" if d is None else str(d) for d in shape) + ")"
+
+
+def check_contract(path: Path, kind: str, want: dict[str, tuple[str, tuple]],
+                   have: dict[str, tuple[str, tuple]]) -> None:
+    """ModelFileError naming the file and the first input/output (``kind``) that differs from
+    ``want``: a missing name, another element type, rank or fixed size (expected vs found)."""
+    if set(have) != set(want):
+        raise ModelFileError(f"generator model {path} has {kind}s {sorted(have)}, expected "
+                             f"{sorted(want)} (export it with python -m distill.export)")
+    for name, (dtype, shape) in want.items():
+        got_type, got = have[name]
+        if got_type != f"tensor({dtype})":
+            raise ModelFileError(f"generator model {path}: {kind} {name!r} is {got_type}, "
+                                 f"expected tensor({dtype})")
+        if len(got) != len(shape) or any(isinstance(w, int) and isinstance(g, int) and g != w
+                                         for g, w in zip(got, shape, strict=False)):
+            raise ModelFileError(f"generator model {path}: {kind} {name!r} has shape "
+                                 f"{_fmt(got)}, expected {_fmt(shape)}")
 
 
 #: Environment variable choosing onnxruntime's execution provider: ``auto`` (default: CUDA
@@ -94,10 +130,12 @@ class OnnxDenoiser:
         try:
             self.session = ort.InferenceSession(str(path), opts, providers=providers)
         except Exception as e:  # onnxruntime raises several private types
-            raise ModelFileError(f"generator model {path} cannot be loaded: {e}") from None
-        got = {i.name: len(i.shape) for i in self.session.get_inputs()}
-        if got != _INPUTS:
-            raise ModelFileError(f"generator model {path} has inputs {got}, expected {_INPUTS}")
+            raise ModelFileError(f"generator model {path} cannot be loaded (not a valid ONNX "
+                                 f"file?): {e}") from None
+        check_contract(path, "input", _INPUTS,
+                       {i.name: (i.type, tuple(i.shape)) for i in self.session.get_inputs()})
+        check_contract(path, "output", _OUTPUTS,
+                       {o.name: (o.type, tuple(o.shape)) for o in self.session.get_outputs()})
 
     def __call__(self, x_t: np.ndarray, t: np.ndarray, history: np.ndarray,
                  hist_mask: np.ndarray, text: np.ndarray, text_keep: np.ndarray,
@@ -147,6 +185,26 @@ class StreamingConfig:
     max_catchup: int = 8  # most frames one window may take when frames queue up (0.4 s)
 
 
+_STREAMING = tuple(StreamingConfig.__dataclass_fields__)
+
+
+def load_normalizer(path: Path) -> Normalizer:
+    """The feature normaliser of a generator folder; ModelFileError naming the file."""
+    if not path.is_file():
+        raise ModelFileError(f"generator normaliser {path} does not exist")
+    try:
+        norm = Normalizer.load(path)
+    except Exception as e:  # noqa: BLE001 - numpy raises many types for a bad file
+        raise ModelFileError(f"generator normaliser {path} cannot be read (expected an .npz "
+                             f"with 'mean' and 'std'): {type(e).__name__}: {e}") from None
+    for name in ("mean", "std"):
+        v = getattr(norm, name)
+        if v.shape != (MOTION_DIM,) or not np.isfinite(v).all():
+            raise ModelFileError(f"generator normaliser {path}: {name!r} has shape {v.shape} "
+                                 f"or non-finite values, expected ({MOTION_DIM},) finite")
+    return norm
+
+
 class StreamingGenerator:
     """Box frames in (one by one), skeleton frames out; published frames are never changed."""
 
@@ -167,6 +225,8 @@ class StreamingGenerator:
         # noise per timeline frame, drawn once: a frame sees the same noise in every window it
         # is part of, so successive windows agree and the stream does not flicker
         self.noise: deque[np.ndarray] = deque(maxlen=span)
+        self.masked_boxes = 0  # boxes pushed as valid with NaN/inf corners (used as missing)
+        self.dropped_frames = 0  # frames of windows that came out non-finite (not published)
 
     @staticmethod
     def load(model_dir: str | Path = WEIGHTS_DIR / "generator", threads: int = 1,
@@ -174,11 +234,16 @@ class StreamingGenerator:
         """From a folder with ``generator.onnx``, ``normalizer.npz`` and ``generator.json``;
         ``threads``: onnxruntime intra-op threads."""
         d = Path(model_dir)
-        meta = json.loads((d / "generator.json").read_text()) if (d / "generator.json").exists() \
-            else {}
-        cfg = StreamingConfig(**{**meta.get("streaming", {}), **kw.pop("cfg", {})})
+        meta_path = d / "generator.json"
+        try:
+            meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+            cfg = StreamingConfig(**{**meta.get("streaming", {}), **kw.pop("cfg", {})})
+        except (ValueError, TypeError, AttributeError) as e:
+            raise ModelFileError(f"generator settings {meta_path}: {type(e).__name__}: {e} "
+                                 f"(expected {{\"streaming\": {{{', '.join(_STREAMING)}}}}})"
+                                 ) from None
         return StreamingGenerator(OnnxDenoiser(d / "generator.onnx", threads=threads),
-                                  Normalizer.load(d / "normalizer.npz"), cfg, **kw)
+                                  load_normalizer(d / "normalizer.npz"), cfg, **kw)
 
     def set_text(self, embedding: np.ndarray | None) -> None:
         self.text = np.zeros(384, np.float32) if embedding is None else embedding
@@ -204,12 +269,14 @@ class StreamingGenerator:
             raise ValueError(f"corners must be (K<=8, 8, 3), got {corners.shape}")
         if valid.shape != (len(corners),):
             raise ValueError(f"valid must be ({len(corners)},), got {valid.shape}")
-        valid = valid & np.all(np.isfinite(corners), axis=(1, 2))
+        finite = np.all(np.isfinite(corners), axis=(1, 2))
+        self.masked_boxes += int((valid & ~finite).sum())
+        valid = valid & finite  # a NaN/inf box is a missing box; its corners are never used
         if self.scale is None and valid.any():
             self.scale = puppet_scale(corners, valid)
         pad_c = np.zeros((MAX_BOXES, 8, 3), np.float32)
         pad_v = np.zeros(MAX_BOXES, bool)
-        pad_c[: len(corners)] = np.nan_to_num(corners) * (self.scale or 1.0)
+        pad_c[: len(corners)] = np.where(valid[:, None, None], corners, 0.0) * (self.scale or 1.0)
         pad_v[: len(corners)] = valid
         self.boxes.append((pad_c, pad_v))
         self.noise.append(self.rng.standard_normal((self.cfg.steps, MOTION_DIM)).astype(
@@ -223,6 +290,17 @@ class StreamingGenerator:
     def flush(self) -> list[SkeletonOut]:
         """Publish every queued frame in one window once at least ``hop`` wait; else []."""
         return self._generate() if len(self.pending) >= self.cfg.hop else []
+
+    def _drop_window(self) -> list[SkeletonOut]:
+        """A window came out NaN/inf: publish nothing and never feed it back as history (the
+        context starts afresh); counted in ``dropped_frames`` and logged."""
+        self.dropped_frames += len(self.pending)
+        log.warning("generator: a window came out non-finite (NaN/inf); %d frame(s) not "
+                    "published, history restarted (%d dropped in all)", len(self.pending),
+                    self.dropped_frames)
+        self.pending = []
+        self.published.clear()
+        return []
 
     def _generate(self) -> list[SkeletonOut]:
         hop = len(self.pending)
@@ -264,14 +342,18 @@ class StreamingGenerator:
             z = sample_ddim(denoise, (1, t, MOTION_DIM), self.cfg.steps, self.rng,
                             x_init=noises[0])
         feats = self.norm.denormalize(z[0])  # (T, 139) window frame
+        if not np.isfinite(feats).all():  # before guidance: its SVDs do not take NaN
+            return self._drop_window()
         root, rot, contacts = features_to_motion(feats)
         if self.cfg.guidance and v[0, h:].any():  # FK is per frame: guide the new ones only
             root[h:], rot[h:] = guide_motion(root[h:], rot[h:], c_local[0, h:], v[0, h:],
                                              GuidanceConfig())
         new = motion_to_features(root[h:] + shift, rot[h:], contacts[h:])  # world frame
-        out = []
         pos = CANONICAL.fk(rot[h:], root[h:] + shift)[0]
         quats = matrix_to_quat(rot[h:])
+        if not (np.isfinite(new).all() and np.isfinite(pos).all() and np.isfinite(quats).all()):
+            return self._drop_window()
+        out = []
         for i, (fid, ns) in enumerate(self.pending):
             self.published.append(new[i])
             out.append(SkeletonOut(fid, ns, pos[i].astype(np.float32),

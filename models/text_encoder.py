@@ -14,6 +14,10 @@ reference the export and the tests compare against).
 Empty prompt: a text that is empty or only whitespace encodes to the zero vector (384,), which
 means "no text"; the generator treats it exactly like a dropped text condition. Every other
 output row has unit L2 norm.
+
+Long prompts: a text over ``MAX_TEXT_CHARS`` (1000, as :data:`rt.messages.MAX_TEXT_CHARS`) is
+refused with a ValueError (a pasted file, not a prompt); a shorter one longer than the
+``MAX_TOKENS`` window is cut to it, and :meth:`TextEncoder.cut_at` says where.
 """
 
 from __future__ import annotations
@@ -173,7 +177,8 @@ class TextEncoder:
                 raise TypeError(f"texts[{i}] is {type(s).__name__}, expected str")
             if len(s) > MAX_TEXT_CHARS:
                 raise ValueError(f"texts[{i}] is {len(s)} characters long; the limit is "
-                                 f"MAX_TEXT_CHARS={MAX_TEXT_CHARS}")
+                                 f"MAX_TEXT_CHARS={MAX_TEXT_CHARS} (a prompt is a sentence, "
+                                 "e.g. 'a person waves with the left hand')")
         out = np.zeros((len(texts), EMBED_DIM), np.float32)
         todo: list[int] = []
         with self._lock:
@@ -199,6 +204,17 @@ class TextEncoder:
                 while len(self._cache) > self._cache_size:
                     self._cache.popitem(last=False)
         return out
+
+    def cut_at(self, text: str) -> int | None:
+        """Where the token window (MAX_TOKENS) cuts ``text``: the number of its characters the
+        model reads, or None when all of it fits. Texts are truncated silently by the
+        tokenizer; callers use this to say so."""
+        enc = self.tokenizer.encode(text)
+        if not enc.overflowing:
+            return None
+        ends = [end for (_, end), special in zip(enc.offsets, enc.special_tokens_mask,
+                                                 strict=True) if not special]
+        return max(ends, default=0)
 
     def clear_cache(self) -> None:
         with self._lock:

@@ -60,6 +60,12 @@ COMMANDS: tuple[Command, ...] = (
             "bench.streaming"),
     Command(("bench", "vmc"), "VMC re-timing 20 fps -> 60 Hz: added lag and error per mode",
             "bench.vmc_rate"),
+    Command(("bench", "soak"), "long run: p95 latency drift and RSS growth per process",
+            "bench.soak"),
+    Command(("bench", "faults"), "kill -9 every stage, then the supervisor: restart times, "
+            "orphans, the recording", "bench.faults"),
+    Command(("bench", "fuzz"), "long fuzz profile: every decoder and network entry point",
+            "bench.fuzz"),
 )
 
 
@@ -72,7 +78,18 @@ def _pending(issue: int, words: tuple[str, ...]):  # noqa: ANN202 - argparse cal
     return run
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _wanted(cmd: Command, argv: Sequence[str] | None) -> bool:
+    """Whether ``cmd``'s module must be imported to parse ``argv`` (all of them for None)."""
+    if argv is None:
+        return True
+    words = [a for a in argv if not a.startswith("-")][: len(cmd.words)]
+    return tuple(words) == cmd.words
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The whole command tree. With ``argv``, only the module of the command it names is
+    imported (the others get their help line only): start-up stays quick, and one command's
+    missing optional dependency cannot break another."""
     parser = argparse.ArgumentParser(
         prog="dancingbox",
         description="Real-time puppetry motion capture: object parts as 3D boxes -> human motion.",
@@ -91,10 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
             sub = groups[group]
         suffix = "" if cmd.module else f" (lands with issue #{cmd.pending_issue})"
         p = sub.add_parser(cmd.words[-1], help=cmd.help + suffix, description=cmd.help + suffix)
-        if cmd.module:
+        if cmd.module and _wanted(cmd, argv):
             mod = importlib.import_module(cmd.module)
             mod.add_arguments(p)
             p.set_defaults(func=mod.run)
+        elif cmd.module:
+            pass  # not the command being run: its help line is enough
         else:
             assert cmd.pending_issue is not None
             p.set_defaults(func=_pending(cmd.pending_issue, cmd.words))
@@ -102,7 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

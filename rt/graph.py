@@ -93,8 +93,11 @@ def publish_params(args: argparse.Namespace) -> dict[str, Any]:
         out.update(vmc=args.vmc, vmc_rate=args.vmc_rate, vmc_mode=args.vmc_mode)
     if getattr(args, "api", None):
         allow = bool(getattr(args, "allow_remote", False))
-        check_bind(args.api, allow)
+        keys = getattr(args, "curve_keys", None)
+        check_bind(args.api, allow, curve=bool(keys))
         out.update(api=args.api, allow_remote=allow)
+        if keys:
+            out["curve_keys"] = keys  # a remote API socket is a CURVE server
     return out
 
 

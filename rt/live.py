@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     from capture.prompts import PromptError, parse_clicks
     from rt.config import ConfigError
     from rt.control import CommandError, clicks_to_messages
-    from rt.messages import TextPrompt
+    from rt.messages import MessageError, TextPrompt
     from rt.sources import SourceConfigError, known_camera
     from rt.transport import TransportError
 
@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         if args.text:
             initial.append(TextPrompt(control_id=0, text=args.text))
         camera = known_camera(src)
-    except (PromptError, CommandError, SourceConfigError) as e:
+    except (PromptError, CommandError, SourceConfigError, MessageError) as e:
         print(f"dancingbox live: {e}", file=sys.stderr)
         return 2
     if args.source == "webrtc" and not args.web:

@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from rt.control import CommandError, clicks_to_messages
     from rt.offline import ReplayStats, render_session, replay, source_frames
     from rt.recording import RecordingError, is_recording, read_recording
-    from rt.sources import SourceConfigError, known_camera
+    from rt.sources import SourceConfigError, build_source, known_camera
     from rt.stages.generator_stage import availability
 
     src = Path(args.input)
@@ -74,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
             frames = source_frames(params, depth=not args.no_depth)
         if not clicks:
             raise CommandError("no clicks: give --clicks 'name:x,y ...' (pixels of frame 0)")
+        if not is_recording(src):
+            build_source(params, realtime=False)  # a file that cannot be decoded fails here
     except (PromptError, CommandError, SourceConfigError, RecordingError) as e:
         print(f"dancingbox process: {e}", file=sys.stderr)
         return 2

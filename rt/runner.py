@@ -23,6 +23,7 @@ import argparse
 import ctypes
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -85,6 +86,23 @@ class StageSpec:
         return StageSpec(**data)
 
 
+#: Exit status of a stage whose ``open`` failed in a way a restart cannot fix (a missing or
+#: wrong-shaped model file, an unusable source setting): the supervisor does not restart it.
+EXIT_CANNOT_START = 4
+#: The errors that mean "cannot start" (module, class); looked up only where already imported.
+PERMANENT_ERRORS = (("capture.onnx_models", "ModelError"), ("models.inference", "ModelFileError"),
+                    ("rt.sources", "SourceConfigError"), ("rt.config", "ConfigError"))
+
+
+def cannot_start(e: BaseException) -> bool:
+    """Whether ``e`` (raised by a worker's ``open``) is one a restart cannot fix."""
+    for module, name in PERMANENT_ERRORS:
+        cls = getattr(sys.modules.get(module), name, None)
+        if isinstance(cls, type) and isinstance(e, cls):
+            return True
+    return False
+
+
 def encode_report(report: dict[str, Any]) -> bytes:
     return msgpack.packb(report, use_bin_type=True)
 
@@ -107,8 +125,10 @@ def decode_report(data: bytes) -> dict[str, Any]:
             isinstance(k, str) and isinstance(v, int) for k, v in counters.items()):
         raise ValueError("report: counters must map str -> int")
     proc = rep.get("proc_ms", [])
-    if not isinstance(proc, list) or not all(isinstance(v, int | float) for v in proc):
-        raise ValueError("report: proc_ms must be a list of numbers")
+    if not isinstance(proc, list) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v < math.inf
+            for v in proc):
+        raise ValueError("report: proc_ms must be a list of finite numbers >= 0")
     if rep.get("snapshot") is not None and not isinstance(rep["snapshot"], dict):
         raise ValueError("report: snapshot must be a map or nil")
     return rep
@@ -187,12 +207,14 @@ class StageProcess:
             self.stats = open_socket(self.ctx, zmq.PUSH, spec.stats, bind=False,
                                      curve=self.curve, hwm=16)
 
-    def close(self) -> None:
+    def close(self, report_linger_ms: int = 0) -> None:
+        """Close every socket at once; ``report_linger_ms``: let the last report leave."""
         for sock in [*(o.sock for o in self.outlets.values()),
                      *(i.sock for i in self.inlets.values()),
-                     *([self.control.sock] if self.control else []),
-                     *([self.stats] if self.stats is not None else [])]:
+                     *([self.control.sock] if self.control else [])]:
             sock.close(0)
+        if self.stats is not None:
+            self.stats.close(report_linger_ms)
         if self.auth is not None:
             self.auth.stop()
         self.ctx.term()
@@ -269,9 +291,13 @@ class StageProcess:
         try:
             self.worker.open(ctx)
         except Exception as e:
-            log.error("stage %s: open failed: %s: %s", spec.name, type(e).__name__, e)
-            self.close()
-            return 1
+            permanent = cannot_start(e)
+            log.error("stage %s: open failed: %s: %s%s", spec.name, type(e).__name__, e,
+                      " (not retried: fix it and start again)" if permanent else "")
+            self.last_error = f"{type(e).__name__}: {e}"[:500]
+            self.report()  # the supervisor learns why before it sees the exit
+            self.close(report_linger_ms=500)
+            return EXIT_CANNOT_START if permanent else 1
         try:
             if spec.state:
                 self.control_floor = int(spec.state.get("_control_floor", -1))

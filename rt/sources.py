@@ -8,6 +8,9 @@ folder) | ``rgbd`` (a dancingbox-rgbd/1 folder) | ``webrtc``; ``path`` (file/rgb
 size and rate), ``loop`` (file), ``preset``/``occluder``/``noise``/``seed``/``frames``
 (synthetic). ``realtime``: pace files and the synthetic scene at their frame rate with
 read-latest semantics (live) instead of lossless as-fast-as-possible (offline).
+``probe`` (default): open and close a video file once, so that a corrupt, truncated or
+unsupported file fails here (SourceConfigError naming the file and the reason) before a graph
+starts; cameras are not probed (they may be plugged in later: the capture stage retries).
 
 Camera maps: ``{"fx", "fy", "cx", "cy", "width", "height", "dist": [...],
 "world_from_camera": 4x4 nested list or null}`` (pixels; world metres, +Y up).
@@ -39,7 +42,8 @@ def synthetic_scene(params: dict[str, Any]):  # noqa: ANN201 - capture type, imp
                           seed=int(params.get("seed", 0)))
 
 
-def build_source(params: dict[str, Any], realtime: bool = True):  # noqa: ANN201
+def build_source(params: dict[str, Any], realtime: bool = True,  # noqa: ANN201
+                 probe: bool = True):
     """A FrameSource for ``params`` (module docstring); SourceConfigError when unusable."""
     kind = params.get("source", "synthetic")
     if kind == "synthetic":
@@ -72,9 +76,16 @@ def build_source(params: dict[str, Any], realtime: bool = True):  # noqa: ANN201
 
             return ImageFolderSource(p, fps=float(params.get("fps", 30.0)), realtime=realtime,
                                      loop=loop)
+        from capture.sources.base import SourceError
         from capture.sources.video_file import VideoFileSource
 
-        return VideoFileSource(p, realtime=realtime, loop=loop)
+        source = VideoFileSource(p, realtime=realtime, loop=loop)
+        if probe:
+            try:
+                source.probe()
+            except SourceError as e:
+                raise SourceConfigError(f"source file: {e}") from None
+        return source
     if kind == "webrtc":
         raise SourceConfigError(
             "source webrtc: a WebRTC track comes from the browser page's peer connection; "

@@ -40,7 +40,7 @@ from rt.control import ControlHub
 from rt.latency import LatencyReport, Series
 from rt.messages import ControlMessage, DataMessage
 from rt.procs import spawn_stage, stop_all
-from rt.runner import StageSpec, decode_report
+from rt.runner import EXIT_CANNOT_START, StageSpec, decode_report
 from rt.transport import CurveKeys, Inlet, check_bind, ipc_endpoint, open_socket, tcp_endpoint
 
 TICK_MS = 20
@@ -78,6 +78,7 @@ class _Child:
     ended: bool = False
     proc_ms: Series = field(default_factory=Series)
     pending: RestartEvent | None = None
+    error: str = ""  # the last error its reports named
 
 
 class Supervisor:
@@ -141,7 +142,7 @@ class Supervisor:
             self.endpoints[f"_{name}"] = self._endpoint(f"_{name}")
         self.endpoints["_control_in"] = cfg.control or self._endpoint("control-in")
         for ep in self.endpoints.values():
-            check_bind(ep, cfg.allow_remote)
+            check_bind(ep, cfg.allow_remote, curve=self.curve is not None)
 
     def spec_for(self, name: str) -> StageSpec:
         child = self.children[name]
@@ -187,10 +188,13 @@ class Supervisor:
         for child in consumers:
             self._spawn(child)
         deadline = time.monotonic() + self.cfg.startup_timeout_s
-        while (any(not c.hello and not c.restarts for c in consumers)  # crashed: don't wait
+        def waiting(c: _Child) -> bool:  # crashed or cannot start: don't wait for it
+            return not c.hello and not c.restarts and c.proc is not None
+
+        while (any(waiting(c) for c in consumers)
                and time.monotonic() < deadline and not self.stop_event.is_set()):
             self.step()
-        late = [c.cfg.name for c in consumers if not c.hello]
+        late = [c.cfg.name for c in consumers if waiting(c)]
         if late:
             self._say(f"stages {late} not ready after {self.cfg.startup_timeout_s:g} s; "
                       "starting the sources anyway")
@@ -290,6 +294,8 @@ class Supervisor:
                 continue  # a report from a previous life, still in flight
             now = time.monotonic()
             child.last_report = now
+            if isinstance(rep.get("error"), str) and rep["error"]:
+                child.error = rep["error"]
             if rep.get("hello") and not child.hello:
                 child.hello = True
                 if child.pending is not None:
@@ -348,6 +354,12 @@ class Supervisor:
             child.snapshot = None  # maybe the state is what kills it: start fresh
         if not child.cfg.restart:
             self._say(f"stage {child.cfg.name} {reason}; not restarting (restart = false)")
+            child.proc = None
+            return
+        if code == EXIT_CANNOT_START:
+            self._reports()  # its last report names the reason
+            self._say(f"stage {child.cfg.name} cannot start: {child.error or 'see its log'}; "
+                      "not restarting (fix it and start again); the other stages keep running")
             child.proc = None
             return
         delay = BACKOFF_S[min(max(child.quick_crashes - 1, 0), len(BACKOFF_S) - 1)]

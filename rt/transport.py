@@ -83,12 +83,22 @@ def is_loopback(endpoint: str) -> bool:
         return False  # '*', an interface name or a DNS name: not loopback
 
 
-def check_bind(endpoint: str, allow_remote: bool) -> None:
-    """Refuse to bind a non-loopback endpoint unless remote access was asked for explicitly."""
-    if not is_loopback(endpoint) and not allow_remote:
+def check_bind(endpoint: str, allow_remote: bool, curve: bool = True) -> None:
+    """Refuse to bind a non-loopback endpoint unless remote access was asked for explicitly
+    and, when ``curve`` is checked, unless the link is encrypted and authenticated: a remote
+    ZeroMQ link without CURVE keys is refused."""
+    if is_loopback(endpoint):
+        return
+    if not allow_remote:
         raise TransportError(
             f"refusing to bind {endpoint}: it is reachable from other machines. Bind "
-            "127.0.0.1 (the default), or pass --allow-remote (and use --curve-keys)"
+            "127.0.0.1 (the default), or pass --allow-remote and --curve-keys DIR"
+        )
+    if not curve:
+        raise TransportError(
+            f"refusing to bind {endpoint} without CURVE: a link reachable from other machines "
+            "must be encrypted and authenticated. Pass --curve-keys DIR (keys are created "
+            "there if missing; copy curve_keys.toml to the other machine)"
         )
 
 
@@ -206,7 +216,7 @@ def open_socket(ctx: zmq.Context, kind: int, endpoint: str, *, bind: bool,
     _secure(sock, server=bind, curve=curve)
     try:
         if bind:
-            check_bind(endpoint, allow_remote)
+            check_bind(endpoint, allow_remote, curve=curve is not None)
             sock.bind(endpoint)
         else:
             sock.connect(endpoint)

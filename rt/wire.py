@@ -97,6 +97,12 @@ def check_str(field: str, value: object, max_chars: int, min_chars: int = 0) -> 
         raise MessageError(field, f"is {len(value)} characters long; the limit is {max_chars}")
     if len(value) < min_chars:
         raise MessageError(field, f"must be at least {min_chars} characters long")
+    if not value.isascii():  # a lone surrogate ("\ud800" from JSON) has no UTF-8 encoding
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError as e:
+            raise MessageError(field, f"is not valid Unicode (a lone surrogate at character "
+                               f"{e.start})") from None
     return value
 
 

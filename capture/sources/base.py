@@ -12,7 +12,11 @@ frame in order (nothing is dropped) — "latest" then means "next".
 
 Failures: a read that fails (backend returns None or raises) counts towards
 ``max_consecutive_failures``; a good read resets the count; at the cap the source stops and
-``error`` names what went wrong. End of a finite stream (file, folder, track) sets ``ended``.
+``error`` names what went wrong. End of a finite stream (file, folder, track) sets ``ended``;
+a backend that ends abnormally (a truncated file) raises ``EndOfStream(message)`` and the
+message becomes ``error`` (logged once as a warning) -- the frames before it were delivered.
+``live`` sources (cameras) are devices that can come back after a failure: the capture stage
+closes and reopens them (:mod:`rt.stages.capture_stage`); finite sources are not retried.
 
 Backends subclass :class:`FrameSource` and implement ``_open_backend``, ``_read`` (return a
 :class:`Grab`, None on a failed read, raise :class:`EndOfStream` at the end) and
@@ -29,6 +33,7 @@ from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -42,7 +47,8 @@ class SourceError(RuntimeError):
 
 
 class EndOfStream(Exception):  # noqa: N818 - control flow, not an error
-    """Raised by a backend's ``_read`` when a finite stream has no more frames."""
+    """Raised by a backend's ``_read`` when a finite stream has no more frames. A message
+    means it ended abnormally (e.g. the rest of a file cannot be decoded); it names where."""
 
 
 @dataclass
@@ -76,6 +82,9 @@ class FrameSource(ABC):
     set, the reader thread delivers at most this many frames per second (real-time replay of
     files and synthetic scenes).
     """
+
+    #: A device that can be unplugged and come back (a camera): worth reopening after a failure.
+    live: ClassVar[bool] = False
 
     def __init__(self, name: str, *, max_consecutive_failures: int = 30,
                  join_timeout_s: float = 2.0, lossless: bool = False,
@@ -141,6 +150,15 @@ class FrameSource(ABC):
                                         daemon=True)
         self._thread.start()
 
+    def probe(self) -> None:
+        """Open the backend and release it again: raises SourceError now when the source
+        cannot be used (a corrupt file), without starting anything."""
+        if self._thread is not None:
+            raise SourceError(f"{self.name}: probe() while open")
+        self._open_backend()
+        self._backend_open = True
+        self._release()
+
     def read_latest(self, timeout: float | None = 1.0) -> CapturedFrame | None:
         """The newest frame not returned yet (lossless mode: the next frame in order).
 
@@ -174,8 +192,8 @@ class FrameSource(ABC):
             while True:
                 try:
                     frame = self._read_one()
-                except EndOfStream:
-                    self._ended.set()
+                except EndOfStream as end:
+                    self._end(end)
                     return
                 if frame is None:
                     if self.error is not None:
@@ -239,6 +257,8 @@ class FrameSource(ABC):
             problem = "read returned no frame" if grab is None else None
         except EndOfStream:
             raise
+        except SourceError as exc:  # the backend's own words (they name the frame/file)
+            grab, problem = None, str(exc)
         except Exception as exc:  # noqa: BLE001 - a failing backend must not kill the reader
             grab, problem = None, f"{type(exc).__name__}: {exc}"
         if grab is None:
@@ -256,6 +276,13 @@ class FrameSource(ABC):
         self._next_id += 1
         return frame
 
+    def _end(self, end: EndOfStream) -> None:
+        """End of stream; an abnormal one (with a message) becomes ``error`` and is logged."""
+        if str(end):
+            self.error = str(end)
+            log.warning("%s", self.error)
+        self._ended.set()
+
     def _reader(self) -> None:
         t0 = time.monotonic()
         try:
@@ -266,7 +293,8 @@ class FrameSource(ABC):
                         break
                 try:
                     frame = self._read_one()
-                except EndOfStream:
+                except EndOfStream as end:
+                    self._end(end)
                     break
                 if frame is None:
                     if self.error is not None:

@@ -4,12 +4,19 @@
 of the driver, which may pick others (the frames say what it chose). Intrinsics: the ones
 given (scaled if the driver picked another resolution), else the default field of view
 (:meth:`CameraIntrinsics.from_fov`, 60 degrees). Tests inject a fake through
-``capture_factory``.
+``capture_factory`` (or by replacing :func:`open_capture`).
+
+A camera is a ``live`` source: when it cannot be opened or stops delivering (unplugged), the
+capture stage reopens it with back-off. The open error says which of the usual causes it is
+when the system tells (Linux: ``/dev/videoN`` missing = not plugged in, not readable = no
+permission, else in use by another program).
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -37,6 +44,42 @@ def fit_intrinsics(intr: CameraIntrinsics | None, width: int, height: int,
                             (intr.cy + 0.5) * sy - 0.5, width, height, intr.dist)
 
 
+_failed_before: set[int | str] = set()  # devices whose last open failed (retries are quiet)
+
+
+def open_capture(index: int | str) -> Any:
+    """The default capture object: ``cv2.VideoCapture(index)``. OpenCV's own warnings are
+    shown for the first failed open of a device only: retries (the capture stage reopens a
+    missing camera every few seconds) would repeat them, and our error says the same."""
+    quiet = index in _failed_before
+    level = cv2.utils.logging.getLogLevel()
+    if quiet:
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+    try:
+        cap = cv2.VideoCapture(index)
+    finally:
+        if quiet:
+            cv2.utils.logging.setLogLevel(level)
+    if cap.isOpened():
+        _failed_before.discard(index)
+    else:
+        _failed_before.add(index)
+    return cap
+
+
+def why_not_open(index: int | str) -> str:
+    """The likely reason camera ``index`` (an OpenCV index or a device path) did not open."""
+    dev = f"/dev/video{index}" if isinstance(index, int) else str(index)
+    if sys.platform.startswith("linux") and dev.startswith("/dev/"):
+        if not os.path.exists(dev):
+            return f"no such camera ({dev} does not exist): is it plugged in?"
+        if not os.access(dev, os.R_OK | os.W_OK):
+            return (f"no permission to open {dev} (add your user to the 'video' group, then "
+                    "log in again)")
+        return f"could not open {dev}: is another program using the camera?"
+    return "could not open the camera (not connected, in use, or no permission)"
+
+
 def to_bgr(image: np.ndarray) -> np.ndarray:
     """(H, W), (H, W, 1), (H, W, 3) or (H, W, 4) uint8 -> (H, W, 3) uint8 BGR."""
     if image.ndim == 2 or image.shape[2] == 1:
@@ -55,6 +98,8 @@ class OpenCVCameraSource(FrameSource):
     :class:`FrameSource` (max_consecutive_failures, join_timeout_s).
     """
 
+    live = True
+
     def __init__(self, index: int | str = 0, *, width: int | None = None,
                  height: int | None = None, fps: float | None = None,
                  intrinsics: CameraIntrinsics | None = None, hfov_deg: float = 60.0,
@@ -66,7 +111,7 @@ class OpenCVCameraSource(FrameSource):
         self.hfov_deg = hfov_deg
         self._given = intrinsics
         self._intr: CameraIntrinsics | None = None
-        self._factory = capture_factory or cv2.VideoCapture
+        self._factory = capture_factory
         self._cap: Any = None
 
     @property
@@ -74,10 +119,13 @@ class OpenCVCameraSource(FrameSource):
         return self._intr
 
     def _open_backend(self) -> None:
-        cap = self._factory(self.index)
+        cap = (self._factory or open_capture)(self.index)
         if cap is None or not cap.isOpened():
-            raise SourceError(f"{self.name}: could not open the camera (not connected, in use, "
-                              f"or no permission)")
+            if cap is not None:
+                cap.release()
+            why = (why_not_open(self.index) if self._factory is None else
+                   "could not open the camera (not connected, in use, or no permission)")
+            raise SourceError(f"{self.name}: {why}")
         width, height, fps = self.request
         if width:
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, width)

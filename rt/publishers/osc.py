@@ -23,6 +23,9 @@ import numpy as np
 
 #: Largest UDP payload that travels unfragmented on a 1500-byte MTU link.
 MAX_DATAGRAM_BYTES = 1472
+#: Largest OSC message :func:`encode_message` builds: the largest UDP payload over IPv4 (an
+#: over-size argument list is refused before it is encoded, not after).
+MAX_MESSAGE_BYTES = 65507
 TIMETAG_IMMEDIATELY = 1
 _BUNDLE_HEAD = b"#bundle\x00"
 
@@ -45,9 +48,17 @@ def _string(s: str) -> bytes:
 
 
 def encode_message(address: str, args: Sequence[OscArg] = ()) -> bytes:
-    """One OSC message. address: ``/``-separated pattern; args: see module docstring."""
+    """One OSC message. address: ``/``-separated pattern; args: see module docstring. OscError
+    for an argument that cannot be encoded or a message over :data:`MAX_MESSAGE_BYTES`."""
+    # Characters and items bound the encoded bytes from below: an over-size message is
+    # refused before anything is encoded.
+    bound = len(address) + len(args) + sum(len(a) for a in args
+                                           if isinstance(a, str | bytes | bytearray))
+    if bound > MAX_MESSAGE_BYTES:
+        raise OscError(f"OSC message to {address[:40]!r} with {len(args)} arguments is over "
+                       f"the {MAX_MESSAGE_BYTES}-byte limit")
     if not address.startswith("/"):
-        raise OscError(f"OSC address {address!r} must start with '/'")
+        raise OscError(f"OSC address {address[:40]!r} must start with '/'")
     tags = [","]
     body: list[bytes] = []
     for i, a in enumerate(args):
@@ -64,14 +75,22 @@ def encode_message(address: str, args: Sequence[OscArg] = ()) -> bytes:
         elif isinstance(a, float | np.floating):
             if not math.isfinite(float(a)):
                 raise OscError(f"{address} argument {i}: non-finite float {a}")
+            try:
+                packed = struct.pack(">f", float(a))
+            except OverflowError:  # finite as a double, beyond float32 (|a| > 3.4e38)
+                raise OscError(f"{address} argument {i}: {a} does not fit float32") from None
             tags.append("f")
-            body.append(struct.pack(">f", float(a)))
+            body.append(packed)
         elif isinstance(a, bytes | bytearray):
             tags.append("b")
             body.append(struct.pack(">i", len(a)) + _pad(bytes(a)))
         else:
             raise OscError(f"{address} argument {i}: cannot encode {type(a).__name__}")
-    return _string(address) + _string("".join(tags)) + b"".join(body)
+    out = _string(address) + _string("".join(tags)) + b"".join(body)
+    if len(out) > MAX_MESSAGE_BYTES:
+        raise OscError(f"OSC message to {address[:40]!r} is {len(out)} bytes; the limit is "
+                       f"{MAX_MESSAGE_BYTES}")
+    return out
 
 
 def encode_bundle(messages: Sequence[bytes], timetag: int = TIMETAG_IMMEDIATELY) -> bytes:

@@ -29,6 +29,7 @@ fps frames by default, one frame period = 50 ms of added latency; see there).
 
 from __future__ import annotations
 
+import ipaddress
 import socket
 import threading
 import time
@@ -94,6 +95,19 @@ def parse_host_port(text: str, default_host: str = DEFAULT_HOST,
     return host, int(port_text)
 
 
+def _udp_socket(family: int, host: str) -> socket.socket:
+    """A UDP socket for sending to ``host``; bound to the loopback address when the receiver
+    is on this machine, so it never listens on an outside interface (an unbound socket would
+    get 0.0.0.0:<port> at its first send)."""
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        if ipaddress.ip_address(host).is_loopback:
+            sock.bind((host, 0))
+    except ValueError:
+        pass  # not an address literal (getaddrinfo gave one, so this is unreachable)
+    return sock
+
+
 def pose_to_vmc(root: np.ndarray, rotations: np.ndarray, t_s: float) -> list[bytes]:
     """OSC messages of one pose (module docstring). root (3,) world m, rotations (22, 4) local
     (w, x, y, z), world frame; ValueError if any number is not finite."""
@@ -106,6 +120,14 @@ def pose_to_vmc(root: np.ndarray, rotations: np.ndarray, t_s: float) -> list[byt
     if not np.isfinite(root).all() or bad.size:
         where = "root" if not np.isfinite(root).all() else JOINT_NAMES[int(bad[0])]
         raise ValueError(f"VMC pose: non-finite {where} (frame skipped)")
+    # Normalise with the largest component scaled to 1 first: np.linalg.norm of a finite
+    # (22, 4) row of 1e200 overflows to inf (and would send a zero quaternion).
+    scale = np.abs(rot).max(axis=1, keepdims=True)
+    zero = np.flatnonzero(scale[:, 0] == 0)
+    if zero.size:
+        raise ValueError(f"VMC pose: {JOINT_NAMES[int(zero[0])]} rotation is the zero "
+                         "quaternion (frame skipped)")
+    rot = rot / scale
     pos = world_to_unity_points(root)
     q = world_to_unity_quat(rot / np.linalg.norm(rot, axis=1, keepdims=True))
     q = q[:, [1, 2, 3, 0]].astype(np.float32)  # Unity order (x, y, z, w)
@@ -137,7 +159,7 @@ class VmcPublisher:
         except socket.gaierror as e:
             raise ValueError(f"VMC host {host!r} cannot be resolved: {e}") from None
         self.address = info[4][:2]
-        self.transport = transport or socket.socket(info[0], socket.SOCK_DGRAM)
+        self.transport = transport or _udp_socket(info[0], self.address[0])
         self.pose_clock = PoseClock(mode)
         self.period_ns = int(1e9 / rate_hz)
         self.clock = clock

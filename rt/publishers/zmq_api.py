@@ -1,7 +1,9 @@
 """The ZeroMQ PUB API for custom clients: the skeleton stream as versioned msgpack maps.
 
 Endpoint: ``--api tcp://127.0.0.1:5599`` (any ZeroMQ endpoint; binding a non-loopback address
-needs ``--allow-remote``). Clients connect a SUB socket and subscribe to ``skeleton``. Each
+needs ``--allow-remote`` and ``--curve-keys DIR``: the socket is then a CURVE server and a
+client sets ``curve_serverkey`` to ``server_public`` and its key pair to ``client_*`` from
+``DIR/curve_keys.toml``). Clients connect a SUB socket and subscribe to ``skeleton``. Each
 message has two frames: the topic ``b"skeleton"`` and a msgpack map (schema version
 :data:`API_VERSION`; no pickle, plain lists so any language's msgpack reads it):
 
@@ -38,11 +40,13 @@ import zmq
 
 from models.skeleton import JOINT_NAMES
 from rt.messages import SkeletonFrame
-from rt.transport import open_socket
+from rt.transport import CurveKeys, open_socket
 
 API_VERSION = 1
 TOPIC = b"skeleton"
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5599"
+#: Largest message body a client decodes (a version-1 frame is ~2.5 KB; keys may be added).
+MAX_API_BYTES = 64 << 10
 HWM = 20  # one second of frames queued per client at most: stale poses are worthless
 
 
@@ -67,12 +71,20 @@ def encode_api(msg: SkeletonFrame, now_ns: int | None = None) -> list[bytes]:
 
 
 def decode_api(frames: list[bytes]) -> dict[str, Any]:
-    """Parse a message (for clients and tests); ValueError on another version or topic."""
+    """Parse a message (for clients and tests); ValueError on another version or topic, a
+    body over :data:`MAX_API_BYTES` or malformed msgpack."""
     if len(frames) != 2 or frames[0] != TOPIC:
         raise ValueError(f"expected [b'skeleton', body], got {len(frames)} frames")
-    body = msgpack.unpackb(frames[1], raw=False)
-    if not isinstance(body, dict) or body.get("v") != API_VERSION:
-        version = body.get("v") if isinstance(body, dict) else None
+    size = memoryview(frames[1]).nbytes
+    if size > MAX_API_BYTES:
+        raise ValueError(f"API message of {size} bytes; the limit is {MAX_API_BYTES}")
+    try:
+        body = msgpack.unpackb(frames[1], raw=False, max_ext_len=0, max_bin_len=0,
+                               max_map_len=256, max_array_len=256)
+    except (ValueError, TypeError, msgpack.UnpackException) as e:  # msgpack raises a zoo
+        raise ValueError(f"malformed API message ({type(e).__name__}: {e})") from None
+    version = body.get("v") if isinstance(body, dict) else None
+    if type(version) is not int or version != API_VERSION:
         raise ValueError(f"API schema version {version!r}; this client reads {API_VERSION}")
     return body
 
@@ -81,9 +93,9 @@ class ZmqApiPublisher:
     """Publisher (``send``/``close``): binds a PUB socket and publishes every frame."""
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, allow_remote: bool = False,
-                 context: zmq.Context | None = None) -> None:
+                 context: zmq.Context | None = None, curve: CurveKeys | None = None) -> None:
         self.ctx = context or zmq.Context.instance()
-        self.sock = open_socket(self.ctx, zmq.PUB, endpoint, bind=True,
+        self.sock = open_socket(self.ctx, zmq.PUB, endpoint, bind=True, curve=curve,
                                 allow_remote=allow_remote, hwm=HWM)
         self.endpoint = self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
         self.sent = 0

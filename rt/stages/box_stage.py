@@ -7,17 +7,28 @@ whatever the camera delivers (30, 25, 60 fps, or an uneven webcam). The input po
 ``all``: interpolation needs consecutive frames, and the work per frame is microseconds.
 
 Params: ``fps`` (20), ``max_gap_s`` (0.25). ``Reset`` restarts the grid.
+
+Implausible boxes: a BoxFrame's corners are finite (the message checks that), but a box marked
+valid whose corners lie further than :data:`MAX_COORD_M` from the world origin is no puppet
+part (a diverged fit): it is marked missing before resampling, counted in
+``implausible_boxes`` and logged (the first few times, then every 100th), so it never reaches
+the generator.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable
 from typing import Any, ClassVar
+
+import numpy as np
 
 from rt.messages import BoxFrame, ControlMessage, DataMessage, Reset
 from rt.resample import DEFAULT_FPS, MAX_GAP_S, Resampler
 from rt.worker import Emit, Input, Worker
 
+MAX_COORD_M = 100.0  # the capture world is a room around the camera; further = a diverged fit
+LOG_FIRST = 5  # log the first few implausible boxes, then every 100th
 
 class BoxWorker(Worker):
     INPUTS: ClassVar[dict[str, Input]] = {"boxes_cam": Input("all")}
@@ -27,11 +38,25 @@ class BoxWorker(Worker):
         super().__init__(**params)
         self.resampler = Resampler(float(params.get("fps", DEFAULT_FPS)),
                                    float(params.get("max_gap_s", MAX_GAP_S)))
+        self.implausible = 0
 
     def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
         if not isinstance(msg, BoxFrame):
             return ()
-        return [("boxes", b) for b in self.resampler.push(msg)]
+        return [("boxes", b) for b in self.resampler.push(self._plausible(msg))]
+
+    def _plausible(self, msg: BoxFrame) -> BoxFrame:
+        """msg with valid boxes beyond MAX_COORD_M marked missing (module docstring)."""
+        far = msg.valid & (np.abs(msg.corners).max(axis=(1, 2), initial=0.0) > MAX_COORD_M)
+        if not far.any():
+            return msg
+        for k in np.flatnonzero(far):
+            self.implausible += 1
+            if self.implausible <= LOG_FIRST or self.implausible % 100 == 0:
+                self.log(f"frame {msg.frame_id}: part {int(msg.part_ids[k])} box lies "
+                         f"{float(np.abs(msg.corners[k]).max()):.3g} m out (more than "
+                         f"{MAX_COORD_M:g} m): marked missing (#{self.implausible})")
+        return dataclasses.replace(msg, valid=msg.valid & ~far)
 
     def on_control(self, msg: ControlMessage) -> Iterable[Emit]:
         if isinstance(msg, Reset):
@@ -39,4 +64,5 @@ class BoxWorker(Worker):
         return ()
 
     def counters(self) -> dict[str, int]:
-        return {"out_of_order": self.resampler.ignored, "gaps": self.resampler.gaps}
+        return {"out_of_order": self.resampler.ignored, "gaps": self.resampler.gaps,
+                "implausible_boxes": self.implausible}

@@ -19,9 +19,15 @@ keep latency bounded anyway, box frames older than ``max_age_ms`` on arrival are
 counted (``dropped_stale``), and live, the frames that arrive together (a backlog after a slow
 window) are queued with ``push(..., generate=False)`` and answered by one window in ``tick``
 (``gen.flush()``; counters ``pushed`` frames in, ``windows`` generated) instead of one window
-each. When the model files are absent, :func:`availability` says so
-and the supervisor leaves this stage out (skeleton latency is then reported as unavailable);
-there is no stand-in generator.
+each. When the model files are absent or unusable (not ONNX, wrong inputs/outputs, a bad
+normaliser), :func:`availability` says so, naming the file, and the graph leaves this stage
+out (skeleton latency is then reported as unavailable); there is no stand-in generator.
+
+Bad inputs: a text prompt the encoder refuses (over ``MAX_TEXT_CHARS``) or cannot embed is
+logged and counted (``text_refused``) and the previous prompt stays; a prompt longer than the
+text model's token window is used cut to that window, with a logged warning. A skeleton frame
+that comes out non-finite is never published (``nonfinite_skeletons``, logged the first few
+times, then every 100th).
 
 Params: ``model_dir`` (default ``models/weights/generator``), ``factory`` (``module:attr``
 of a callable ``(model_dir) -> generator``; default ``models.inference:StreamingGenerator.load``),
@@ -58,9 +64,13 @@ def availability(model_dir: str | Path | None = None) -> str | None:
         return (f"no generator model: {', '.join(str(d / f) for f in missing)} missing "
                 "(train and export one: dancingbox train / distill)")
     try:
-        importlib.import_module("models.inference")
+        inference = importlib.import_module("models.inference")
     except Exception as e:  # noqa: BLE001 - any import failure makes it unavailable
         return f"models.inference cannot be imported: {type(e).__name__}: {e}"
+    try:  # the files' contract, checked now rather than by a stage that fails at open
+        inference.StreamingGenerator.load(d)
+    except inference.ModelFileError as e:
+        return f"generator model unusable: {e}"
     return None
 
 
@@ -84,7 +94,8 @@ class GeneratorWorker(Worker):
         self.text_encoder = None
         self.max_age_ns = float(params.get("max_age_ms", 250.0)) * 1e6
         self.recent: OrderedDict[tuple[int, int], tuple] = OrderedDict()
-        self.stats = {"dropped_stale": 0, "pushed": 0, "published": 0, "windows": 0}
+        self.stats = {"dropped_stale": 0, "pushed": 0, "published": 0, "windows": 0,
+                      "text_refused": 0, "nonfinite_skeletons": 0}
 
     def open(self, ctx: WorkerContext) -> None:
         super().open(ctx)
@@ -96,7 +107,14 @@ class GeneratorWorker(Worker):
             self.gen.reset()
             self.recent.clear()
         elif isinstance(msg, TextPrompt):
-            self.gen.set_text(self._embed(msg.text) if msg.text.strip() else None)
+            try:
+                embedding = self._embed(msg.text) if msg.text.strip() else None
+            except (OSError, ValueError, TypeError) as e:  # refused or no text model
+                self.stats["text_refused"] += 1
+                self.log(f"text prompt refused ({len(msg.text)} characters): {e}; the previous "
+                         "prompt stays")
+                return ()
+            self.gen.set_text(embedding)
         return ()
 
     def _embed(self, text: str) -> np.ndarray:
@@ -104,6 +122,10 @@ class GeneratorWorker(Worker):
             from models.text_encoder import TextEncoder
 
             self.text_encoder = TextEncoder.load()
+        cut = self.text_encoder.cut_at(text)
+        if cut is not None:
+            self.log(f"text prompt is longer than the text model reads: only its first {cut} "
+                     f"characters are used ({text[:cut][-40:]!r} is the last part read)")
         return np.asarray(self.text_encoder.encode([text])[0], np.float32)
 
     def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
@@ -132,6 +154,14 @@ class GeneratorWorker(Worker):
             self.stats["windows"] += 1
         out: list[Emit] = []
         for s in outs:
+            if not all(np.isfinite(np.asarray(v, np.float64)).all()
+                       for v in (s.positions, s.rotations, s.root)):
+                self.stats["nonfinite_skeletons"] += 1
+                n = self.stats["nonfinite_skeletons"]
+                if n <= 5 or n % 100 == 0:
+                    self.log(f"frame {s.frame_id}: the generator's skeleton is not finite "
+                             f"(NaN/inf): not published (#{n})")
+                continue
             stamps = self.recent.get((s.frame_id, s.capture_ns), ())
             out.append(("skeleton", SkeletonFrame(
                 frame_id=s.frame_id, capture_ns=s.capture_ns, stamps=stamps,
@@ -143,4 +173,8 @@ class GeneratorWorker(Worker):
         return out
 
     def counters(self) -> dict[str, int]:
-        return dict(self.stats)
+        c = dict(self.stats)
+        for name in ("masked_boxes", "dropped_frames"):  # models.inference.StreamingGenerator
+            if isinstance(getattr(self.gen, name, None), int):
+                c[f"generator_{name}"] = getattr(self.gen, name)
+        return c

@@ -72,8 +72,13 @@ class PublishWorker(Worker):
         if self.params.get("api"):
             from rt.publishers.zmq_api import ZmqApiPublisher
 
+            curve = None
+            if self.params.get("curve_keys"):
+                from rt.transport import CurveKeys
+
+                curve = CurveKeys.load_or_create(self.params["curve_keys"])
             self.publishers.append(ZmqApiPublisher(
-                self.params["api"], bool(self.params.get("allow_remote", False))))
+                self.params["api"], bool(self.params.get("allow_remote", False)), curve=curve))
 
     def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
         if isinstance(msg, SkeletonFrame):

@@ -34,7 +34,8 @@ class RecordWorker(Worker):
         super().__init__(**params)
         self.writer: RecordingWriter | None = None
         self.streams = set(params.get("streams") or ALL_STREAMS)
-        self.stats = {"records": 0, "bad_names": 0, "write_errors": 0}
+        self.stats = {"records": 0, "refused": 0, "write_errors": 0}
+        self._disk_error = ""
 
     def open(self, ctx: WorkerContext) -> None:
         super().open(ctx)
@@ -47,8 +48,8 @@ class RecordWorker(Worker):
             self.writer = RecordingWriter(self.params.get("root", "recordings"), name,
                                           session=self.params.get("session") or {})
             self.log(f"recording into {self.writer.dir}")
-        except RecordingError as e:
-            self.stats["bad_names"] += 1
+        except RecordingError as e:  # a bad name, or a folder that cannot be written
+            self.stats["refused"] += 1
             self.log(f"recording refused: {e}")
 
     def _stop(self) -> None:
@@ -79,14 +80,32 @@ class RecordWorker(Worker):
             self.stats["write_errors"] += 1
             if self.stats["write_errors"] <= 5:
                 self.log(f"write failed: {e}")
+        self._disk_state()
+
+    def _disk_state(self) -> None:
+        """Say once when the disk starts refusing writes and once when it takes them again."""
+        error = self.writer.error if self.writer is not None else ""
+        if error == self._disk_error:
+            return
+        if error:
+            self.log(f"{error}: holding records in memory and retrying every second "
+                     "(free some space or make the folder writable; nothing is lost until "
+                     "256 MB are held, then the oldest video frames go first)")
+        else:
+            self.log(f"the disk takes writes again: {self.writer.records} records written, "
+                     f"{self.writer.dropped} given up")
+        self._disk_error = error
 
     def tick(self) -> Iterable[Emit]:
         if self.writer is not None:
             self.writer.tick()
+            self._disk_state()
         return ()
 
     def close(self) -> None:
         self._stop()
 
     def counters(self) -> dict[str, int]:
-        return dict(self.stats)
+        w = self.writer
+        return {**self.stats, "held_in_memory": w.pending if w else 0,
+                "given_up": w.dropped if w else 0, "disk_refusing": int(bool(w and w.error))}

@@ -12,7 +12,15 @@ Clicks (:class:`rt.messages.Click`, part = the UI's part index, or ground) are g
 (``ring`` frames; a click on an older frame is applied to the current one and counted as
 ``stale_clicks``); clicks for a frame not seen yet wait for it. ``Reset`` starts a fresh
 pipeline. Negative clicks are counted (``negative_clicks``) and ignored: the classical
-segmenter takes positive seeds only.
+segmenter takes positive seeds only. Bad clicks (outside the frame, only a ground click, more
+than 8 parts in all) are refused with a log line naming the problem and counted
+(``bad_clicks``); tracking of the parts already clicked goes on.
+
+Boxes: a part whose box has a non-finite corner or confidence (NaN/inf from a failed fit) is
+sent as missing (``valid`` False, finite corners), counted in ``nonfinite_boxes`` and logged
+(the first few times, then every 100th), so NaN never reaches the box stage or the page. A
+part that is occluded or leaves the frame is missing the same way (``capture.window``) and
+comes back when it is seen again.
 
 Crash recovery: the snapshot holds, per part, up to 3 tracked points near the middle of the
 part (from the last frame) and the camera the pipeline settled on; a restarted stage prompts
@@ -42,6 +50,7 @@ from rt.stages.convert import (
 from rt.worker import Emit, Input, Worker, WorkerContext
 
 SNAPSHOT_POINTS = 3
+LOG_FIRST = 5  # repeated problems (non-finite boxes): log the first few, then every 100th
 
 
 class TrackWorker(Worker):
@@ -60,7 +69,7 @@ class TrackWorker(Worker):
         self.part_ids: list[int] = []  # pipeline index -> UI part index
         self.last_frame_id = -1
         self.stats = {"unprompted": 0, "stale_clicks": 0, "negative_clicks": 0,
-                      "bad_clicks": 0, "warnings": 0, "prompts": 0}
+                      "bad_clicks": 0, "warnings": 0, "prompts": 0, "nonfinite_boxes": 0}
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -128,6 +137,9 @@ class TrackWorker(Worker):
 
         prompts, parts = self._prompts(clicks)
         try:
+            if not prompts.parts:
+                raise PromptError("only a ground click: click at least one part too (the "
+                                  "ground click is used with the parts' clicks)")
             res = self.pipe.prompt(prompts, frame)
         except PromptError as e:
             self.stats["bad_clicks"] += 1
@@ -202,7 +214,8 @@ class TrackWorker(Worker):
                                                    res.capture_ns, stamps)))
         if res.boxes is not None:
             st = self.ring.get(res.boxes.frame_id, ((), None))[0]
-            out.append(("boxes_cam", estimate_to_boxes(res.boxes, st, ids[: len(res.boxes.valid)])))
+            est = self._finite(res.boxes)
+            out.append(("boxes_cam", estimate_to_boxes(est, st, ids[: len(est.valid)])))
         for ev in res.events:
             if ev.level == "warning":
                 self.stats["warnings"] += 1
@@ -210,13 +223,34 @@ class TrackWorker(Worker):
                     self.log(f"frame {ev.frame_id}: {ev.message}")
         return out
 
+    def _finite(self, est):  # noqa: ANN001, ANN202 - BoxEstimate -> BoxEstimate
+        """``est`` with every part whose corners or confidence are not finite marked missing
+        (corners zeroed, confidence 0): counted and logged, never sent as valid."""
+        corners = np.asarray(est.corners, np.float64)
+        conf = np.asarray(est.confidence, np.float64)
+        bad = ~(np.isfinite(corners).all(axis=(1, 2)) & np.isfinite(conf))
+        if not bad.any():
+            return est
+        import dataclasses
+
+        for k in np.flatnonzero(bad):
+            self.stats["nonfinite_boxes"] += 1
+            n = self.stats["nonfinite_boxes"]
+            if n <= LOG_FIRST or n % 100 == 0:
+                name = est.names[k] if k < len(est.names) else f"part{k}"
+                self.log(f"frame {est.frame_id}: part {name!r} has a non-finite box (NaN or "
+                         f"inf corners/confidence): sent as missing (#{n})")
+        corners = np.where(bad[:, None, None], 0.0, np.nan_to_num(corners))
+        return dataclasses.replace(est, corners=corners, valid=np.asarray(est.valid) & ~bad,
+                                   confidence=np.where(bad, 0.0, conf))
+
     def flush(self) -> Iterable[Emit]:
         if self.pipe is None or not self.pipe.names:
             return ()
         ids = np.array(self.part_ids + list(range(len(self.part_ids), 8)))[:8]
         return [("boxes_cam", estimate_to_boxes(
             est, self.ring.get(est.frame_id, ((), None))[0], ids[: len(est.valid)]))
-                for est in self.pipe.flush()]
+                for est in map(self._finite, self.pipe.flush())]
 
     # ------------------------------------------------------------------ recovery
 

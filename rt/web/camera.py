@@ -18,6 +18,7 @@ import asyncio
 import dataclasses
 import logging
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import zmq
@@ -45,6 +46,11 @@ class CameraRelay:
         self.stop_event = threading.Event()
         self.sent = 0
         self.tracks = 0
+        self.lock = threading.RLock()  # attach / detach run on the attach thread
+        self.closed = False
+        # One thread of its own: queued attaches each join the previous relay (~0.2 s) and
+        # must not starve the loop's default executor (DNS lookups of ICE gathering run there).
+        self.attacher = ThreadPoolExecutor(1, thread_name_prefix="webrtc-attach")
 
     # ------------------------------------------------------------------ signalling
 
@@ -54,9 +60,11 @@ class CameraRelay:
 
         sdp, kind = body.get("sdp"), body.get("type")
         if kind != "offer":
-            raise RequestError(f"type: expected 'offer', got {kind!r}")
-        if not isinstance(sdp, str) or not sdp.startswith("v=0") or len(sdp) > MAX_REQUEST_BYTES:
+            raise RequestError(f"type: expected 'offer', got {kind!r:.60}")
+        if not isinstance(sdp, str) or not sdp.startswith("v=0"):
             raise RequestError("sdp: expected an SDP offer (text starting with 'v=0')")
+        if len(sdp) > MAX_REQUEST_BYTES:
+            raise RequestError(f"sdp: {len(sdp)} characters; the limit is {MAX_REQUEST_BYTES}")
         pc = RTCPeerConnection()
         self.pcs.add(pc)
         loop = asyncio.get_running_loop()
@@ -64,7 +72,9 @@ class CameraRelay:
         @pc.on("track")
         def on_track(track: Any) -> None:
             if track.kind == "video":
-                self.attach(track, loop)
+                # Not on the loop: attach joins the previous relay and source threads, which
+                # wait for this very loop (the server would stall for their 0.2 s polls).
+                loop.run_in_executor(self.attacher, self.attach, track, loop)
 
         @pc.on("connectionstatechange")
         async def on_state() -> None:
@@ -97,14 +107,17 @@ class CameraRelay:
         the track (None: a standalone track; the source runs its own loop)."""
         from capture.sources.webrtc import WebRTCTrackSource
 
-        self.detach()
-        self.source = WebRTCTrackSource(track, loop=loop)
-        self.source.open()
-        self.tracks += 1
-        self.stop_event.clear()
-        self.thread = threading.Thread(target=self._pump, args=(self.source,),
-                                       name="webrtc-relay", daemon=True)
-        self.thread.start()
+        with self.lock:
+            if self.closed:  # an attach still queued when the relay closed
+                return
+            self.detach()
+            self.source = WebRTCTrackSource(track, loop=loop)
+            self.source.open()
+            self.tracks += 1
+            self.stop_event.clear()
+            self.thread = threading.Thread(target=self._pump, args=(self.source,),
+                                           name="webrtc-relay", daemon=True)
+            self.thread.start()
 
     def _pump(self, source: Any) -> None:
         import cv2
@@ -131,16 +144,21 @@ class CameraRelay:
                 pass  # no subscriber keeping up: PUB drops, like every stream
 
     def detach(self) -> None:
-        self.stop_event.set()
-        if self.thread is not None:
-            self.thread.join(timeout=2.0)
-            self.thread = None
-        if self.source is not None:
-            self.source.close()
-            self.source = None
+        """Stop relaying (joins the relay and source threads: call it off the event loop)."""
+        with self.lock:
+            self.stop_event.set()
+            if self.thread is not None:
+                self.thread.join(timeout=2.0)
+                self.thread = None
+            if self.source is not None:
+                self.source.close()
+                self.source = None
 
     async def close(self) -> None:
+        with self.lock:
+            self.closed = True
         for pc in list(self.pcs):
             await self._drop(pc)
-        self.detach()
+        await asyncio.get_running_loop().run_in_executor(self.attacher, self.detach)
+        self.attacher.shutdown(wait=False)
         self.pub.close(0)

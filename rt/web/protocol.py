@@ -36,6 +36,7 @@ was wrong, and nothing is sent to the graph.
 from __future__ import annotations
 
 import json
+import math
 import struct
 import time
 from collections.abc import Callable
@@ -72,23 +73,39 @@ class RequestError(ValueError):
 
 
 def parse_json(data: str | bytes) -> dict[str, Any]:
-    """Request text -> a JSON object; RequestError when it is not one."""
-    if len(data) > MAX_REQUEST_BYTES:
-        raise RequestError(f"request is {len(data)} bytes; the limit is {MAX_REQUEST_BYTES}")
+    """Request text -> a JSON object; RequestError when it is not one (over
+    :data:`MAX_REQUEST_BYTES` bytes, not JSON, nested deeper than the parser's recursion limit,
+    or not an object)."""
+    size = len(data) if isinstance(data, bytes | bytearray) else len(data.encode("utf-8",
+                                                                               "surrogatepass"))
+    if size > MAX_REQUEST_BYTES:
+        raise RequestError(f"request is {size} bytes; the limit is {MAX_REQUEST_BYTES}")
     try:
         body = json.loads(data)
     except (ValueError, UnicodeDecodeError) as e:
         raise RequestError(f"bad JSON: {e}") from None
+    except RecursionError:  # "[[[[..." within the byte limit: the C parser gives up
+        raise RequestError("bad JSON: nested too deeply") from None
     if not isinstance(body, dict):
         raise RequestError(f"expected a JSON object, got {type(body).__name__}")
     return body
 
 
+def _short(value: object, limit: int = 60) -> str:
+    """repr for error texts, cut to ``limit`` characters (a request may be 64 KiB)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _number(point: dict[str, Any], key: str, i: int) -> float:
     v = point.get(key)
-    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
-        raise RequestError(f"points[{i}].{key}: expected a finite number, got {v!r}")
-    return float(v)
+    try:  # JSON integers are unbounded: 1e400 written out overflows float
+        x = float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
+    except OverflowError:
+        x = math.inf
+    if not math.isfinite(x):
+        raise RequestError(f"points[{i}].{key}: expected a finite number, got {_short(v)}")
+    return x
 
 
 def _part(value: object, i: int) -> int:
@@ -96,7 +113,7 @@ def _part(value: object, i: int) -> int:
         return GROUND_PART
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_PART_ID:
         raise RequestError(f"points[{i}].part: expected 0..{MAX_PART_ID} or 'ground', "
-                           f"got {value!r}")
+                           f"got {_short(value)}")
     return value
 
 
@@ -104,7 +121,8 @@ def _prompt(body: dict[str, Any],
             frame_size: Callable[[int], tuple[int, int] | None]) -> list[ControlMessage]:
     fid = body.get("frame_id")
     if isinstance(fid, bool) or not isinstance(fid, int) or fid < 0:
-        raise RequestError(f"frame_id: expected the clicked frame's id (int >= 0), got {fid!r}")
+        raise RequestError(f"frame_id: expected the clicked frame's id (int >= 0), "
+                           f"got {_short(fid)}")
     points = body.get("points")
     if not isinstance(points, list) or not points:
         raise RequestError("points: expected a non-empty list of {part, x, y}")
@@ -126,6 +144,9 @@ def _prompt(body: dict[str, Any],
             raise RequestError(f"points[{i}].positive: expected true or false")
         out.append(Click(control_id=0, x=x, y=y, part=_part(p.get("part"), i), frame_id=fid,
                          positive=positive))
+    if all(c.part == GROUND_PART for c in out):
+        raise RequestError("points: only ground-board clicks; click at least one part too "
+                           "(the ground is placed together with the parts)")
     return out
 
 
@@ -156,14 +177,15 @@ def parse_control(body: dict[str, Any],
             if action == "stop":
                 return [RecordStop(control_id=0)]
             if action != "start":
-                raise RequestError(f"action: expected 'start' or 'stop', got {action!r}")
+                raise RequestError(f"action: expected 'start' or 'stop', got {_short(action)}")
             name = body.get("name") or time.strftime("web-%Y%m%d-%H%M%S")
             if not isinstance(name, str):
                 raise RequestError("name: expected a string")
             return [RecordStart(control_id=0, name=name)]
     except MessageError as e:
         raise RequestError(str(e)) from None
-    raise RequestError(f"type: expected one of {', '.join(CONTROL_TYPES)}, got {kind!r}")
+    raise RequestError(f"type: expected one of {', '.join(CONTROL_TYPES)}, "
+                       f"got {_short(kind)}")
 
 
 # ------------------------------------------------------------------ server -> page

@@ -198,7 +198,8 @@ async def offer(request: web.Request) -> web.Response:
 async def websocket(request: web.Request) -> web.StreamResponse:
     _need_token(request)
     ctx: WebContext = request.app[CTX]
-    ws = web.WebSocketResponse(max_msg_size=MAX_REQUEST_BYTES, heartbeat=20.0)
+    # +1: aiohttp refuses a message of exactly max_msg_size bytes; the limit is "over".
+    ws = web.WebSocketResponse(max_msg_size=MAX_REQUEST_BYTES + 1, heartbeat=20.0)
     await ws.prepare(request)
     await ws.send_json(ctx.hello())
     client = Client(ws)
@@ -231,6 +232,12 @@ async def _ws_control(ctx: WebContext, text: str) -> str:
         return _reply(rid, await _control(ctx, body))
     except RequestError as e:
         return _reply(rid, {"ok": False, "error": str(e)})
+    except (asyncio.CancelledError, ConnectionResetError):
+        raise
+    except Exception as e:  # noqa: BLE001 - a bug must not end the page's WebSocket (the
+        # middleware cannot answer once the socket is upgraded: its 500 would corrupt it)
+        log.exception("web: WebSocket control message failed")
+        return _reply(rid, {"ok": False, "error": f"internal error: {type(e).__name__}: {e}"})
 
 
 def make_app(ctx: WebContext) -> web.Application:

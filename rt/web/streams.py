@@ -10,6 +10,10 @@ page skips frames, counted in ``frames_skipped``, instead of lagging) and a boun
 queue. Latency figures are glass-to-server (``recv_ns - capture_ns``), like the
 supervisor's observers. The skeleton frames since the last ``Reset`` are the live take
 (``take``, for the BVH download).
+
+Camera state on the page: while no video frame has arrived for more than :data:`NO_VIDEO_S`
+(since the last one, or since the hub started), ``stats()["warnings"]`` says so -- the capture
+stage is meanwhile reopening the camera (:mod:`rt.stages.capture_stage`).
 """
 
 from __future__ import annotations
@@ -46,9 +50,11 @@ STREAMS = ("video", "masks", "tracks", "boxes_cam", "boxes", "skeleton")
 RECENT = 8  # masks and tracks kept by frame id, to pair them with each other
 RING = 45  # video frames kept for overlays (1.5 s at 30 fps: the tracker's lag fits easily)
 STATS_WINDOW_S = 5.0  # as rt.latency.LIVE_WINDOW_S
+MAX_STAGES = 32  # per-stage latency series kept (a graph has ~6 stages)
 MAX_TAKE_FRAMES = 36000  # 30 min at 20 fps, as the publish stage's BVH
 MAX_QUEUE = 256  # JSON messages queued per page before the oldest are dropped
 FRESH_S = 1.0  # tracks older than this: show the raw video instead of stale overlays
+NO_VIDEO_S = 2.0  # no camera frame for this long: warn on the page (a camera runs >= 5 fps)
 
 
 class Client:
@@ -113,6 +119,7 @@ class StreamHub:
         self.failures = 0  # messages or frames the hub failed on (logged)
         self.shown_id = -1
         self.composed = 0
+        self.started = time.monotonic()
 
     # ------------------------------------------------------------------ input
 
@@ -149,6 +156,8 @@ class StreamHub:
     def _stages(self, msg: DataMessage, now: float) -> None:
         prev = msg.capture_ns
         for stage, ns in msg.stamps:
+            if stage not in self.stage_ms and len(self.stage_ms) >= MAX_STAGES:
+                break  # stamps name the graph's stages: more names than that is not a graph
             q = self.stage_ms.setdefault(stage, deque())
             q.append((now, (ns - prev) / 1e6))
             prev = ns
@@ -178,8 +187,10 @@ class StreamHub:
             parts = await sock.recv_multipart(copy=False)
             try:
                 msg = decode([p.buffer for p in parts])
-            except MessageError:
+            except MessageError as e:
                 self.rejected += 1
+                if self.rejected <= 5 or self.rejected % 100 == 0:
+                    log.warning("web: rejected a %s message #%d: %s", stream, self.rejected, e)
                 continue
             if isinstance(msg, DataMessage):
                 try:
@@ -247,8 +258,25 @@ class StreamHub:
                         c.offer_frame(data)
             await asyncio.sleep(max(0.0, self.frame_period - (loop.time() - t0)))
 
+    def camera_warning(self, now: float | None = None) -> str | None:
+        """The page's camera warning when no video arrived for over NO_VIDEO_S, else None."""
+        now = time.monotonic() if now is None else now
+        last = self.latest.get("video")
+        if last is None:
+            waited = now - self.started
+            if waited > NO_VIDEO_S:
+                return (f"camera: no frames yet after {waited:.1f} s — is it plugged in? "
+                        "the capture stage keeps retrying")
+            return None
+        age = now - last[0]
+        if age > NO_VIDEO_S:
+            return (f"camera: no frames for {age:.1f} s — disconnected? the capture stage is "
+                    "retrying")
+        return None
+
     def stats(self) -> dict[str, Any]:
         now = time.monotonic()
+        camera = self.camera_warning(now)
         fps, lat = {}, {}
         for s, q in self.recv.items():
             recent = [ms for t, ms in q if t >= now - STATS_WINDOW_S]
@@ -257,7 +285,8 @@ class StreamHub:
                 lat[s] = _percentiles(recent)
         stages = {s: _percentiles([ms for _, ms in q]) for s, q in self.stage_ms.items() if q}
         return {"type": "stats", "fps": fps, "latency_ms": lat, "stages_ms": stages,
-                "warnings": self.monitor.warnings(), "skeleton_frames": len(self.take),
+                "warnings": ([camera] if camera else []) + self.monitor.warnings(),
+                "skeleton_frames": len(self.take),
                 "frames_skipped": sum(c.skipped for c in self.clients),
                 "rejected": self.rejected, "failures": self.failures,
                 "recording": self.recording}

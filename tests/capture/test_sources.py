@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import threading
 import time
 from pathlib import Path
@@ -199,13 +200,62 @@ def test_video_file_realtime_is_paced_and_loops(video: Path) -> None:
     assert 0 in seen[5:], "loops back to the start"
 
 
-def test_video_file_errors(tmp_path: Path) -> None:
-    with pytest.raises(SourceError, match="no such file"):
+def test_video_file_errors(tmp_path: Path, video: Path) -> None:
+    """Every unusable file fails at open with a SourceError naming the file and the reason."""
+    with pytest.raises(SourceError, match="nope.mp4: no such file"):
         VideoFileSource(tmp_path / "nope.mp4").open()
-    bad = tmp_path / "bad.mp4"
-    bad.write_bytes(b"not a video at all")
-    with pytest.raises(SourceError, match="cannot be decoded"):
-        list(VideoFileSource(bad).frames())
+    data = video.read_bytes()
+    mp4 = tmp_path / "good.mp4"
+    writer = cv2.VideoWriter(str(mp4), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (64, 48))
+    for i in range(10):
+        writer.write(_numbered(i))
+    writer.release()
+    rng = np.random.default_rng(0)
+    cases = {
+        "empty.mp4": (b"", "empty.mp4: the file is empty (0 bytes)"),
+        "notes.mp4": (b"not a video at all\n" * 20, "notes.mp4: it is a text file, not a video"),
+        "clip.xyz": (rng.integers(0, 256, 4000, dtype=np.uint8).tobytes(),
+                     "clip.xyz: not a video OpenCV/FFmpeg can decode (the extension '.xyz' is "
+                     "not a video format; expected one of .mp4"),
+        "cut.mp4": (mp4.read_bytes()[: len(mp4.read_bytes()) // 2],
+                    "cut.mp4: cannot be decoded: the file is corrupt or truncated"),
+        "header.avi": (data[:200], "header.avi: cannot be decoded: the file is corrupt"),
+    }
+    for name, (blob, why) in cases.items():
+        (tmp_path / name).write_bytes(blob)
+        src = VideoFileSource(tmp_path / name)
+        with pytest.raises(SourceError, match=re.escape(why)):
+            src.open()
+        assert not src.is_open
+        with pytest.raises(SourceError, match=re.escape(why)):
+            list(VideoFileSource(tmp_path / name).frames())
+    # the name does not matter when the bytes are a video
+    (tmp_path / "video.xyz").write_bytes(data)
+    assert len(list(VideoFileSource(tmp_path / "video.xyz").frames())) == 20
+
+
+def test_video_file_broken_midway_ends_at_the_frame_it_names(tmp_path: Path, video: Path,
+                                                             caplog) -> None:  # noqa: ANN001
+    cut = tmp_path / "cut.avi"
+    data = video.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.6)])  # the index still says 20 frames
+    src = VideoFileSource(cut)
+    got = [_decode(f.image) for f in src.frames()]
+    assert 1 <= len(got) <= 15 and got == list(range(len(got)))
+    n = len(got)
+    assert src.error == (f"video {cut}: frames {n}-19 of 20 cannot be decoded (the file is "
+                         f"truncated or corrupt from frame {n} on); the stream ended after frame "
+                         f"{n - 1}")
+    assert src.ended and any("cannot be decoded" in r.message for r in caplog.records)
+    threaded = VideoFileSource(cut)
+    with threaded:
+        seen = []
+        while (f := threaded.read_latest(timeout=2.0)) is not None:
+            seen.append(f.frame_id)
+    assert seen == list(range(n)) and threaded.error == src.error
+    looped = VideoFileSource(cut, loop=True)  # loops over the decodable part
+    first = [f.meta["index"] for _, f in zip(range(n + 3), looped.frames(), strict=False)]
+    assert first == [*range(n), 0, 1, 2]
 
 
 def test_image_folder_natural_order_and_bad_files(tmp_path: Path) -> None:

@@ -1,9 +1,8 @@
-"""Fixtures for the runtime tests: short ipc dirs, supervisors that are always shut down,
-and a /proc helper to find child processes (no psutil)."""
+"""Fixtures for the runtime tests: short ipc dirs, supervisors that are always shut down
+(the /proc helpers children_of and alive are in bench.monitor)."""
 
 from __future__ import annotations
 
-import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -32,28 +31,3 @@ def supervisors() -> Iterator[list]:
     for sup in made:
         sup.stop_event.set()
         sup.shutdown()
-
-
-def children_of(pid: int) -> list[int]:
-    """Direct children of ``pid`` (from /proc/*/stat)."""
-    out = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        if int(fields[1]) == pid:
-            out.append(int(entry))
-    return out
-
-
-def alive(pid: int) -> bool:
-    """True while ``pid`` exists and is not a zombie."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"

@@ -75,6 +75,17 @@ class CrashOnOpen(Worker):
         raise RuntimeError("this test stage always fails to open")
 
 
+class MissingModelOnOpen(Worker):
+    """Fails in open() the way a stage with a missing model file does (not worth a retry)."""
+
+    INPUTS: ClassVar[dict[str, Input]] = {"boxes": Input("latest")}
+
+    def open(self, ctx) -> None:  # noqa: ANN001
+        from models.inference import ModelFileError
+
+        raise ModelFileError("generator model /nowhere/generator.onnx: file not found")
+
+
 class EchoTestGenerator:
     """TEST DOUBLE, not a motion model: answers every box frame with the rest pose placed at
     the mean box centre, ``hop`` frames at a time (exercises the generator stage's plumbing)."""

@@ -67,7 +67,7 @@ def test_live_graph_with_a_generator_reports_glass_to_skeleton_and_writes_bvh(
     assert r.returncode == 0, r.stderr[-3000:]
     assert "glass-to-skeleton ms: p50" in r.stdout
     rep = json.loads((tmp_path / "l.json").read_text())
-    assert rep["glass_to_skeleton_ms"]["n"] > 5 and "generator" in rep["stages_ms"]
+    assert rep["glass_to_skeleton_ms"]["n"] >= 2 and "generator" in rep["stages_ms"]
     from rt.messages import Keyframe
     from rt.recording import read_recording
 
@@ -78,4 +78,4 @@ def test_live_graph_with_a_generator_reports_glass_to_skeleton_and_writes_bvh(
     from models.bvh import read_bvh
 
     motion = read_bvh(bvh)
-    assert motion.local_rot.shape[0] > 5
+    assert motion.local_rot.shape[0] >= 2

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import time
 
 import numpy as np
 import pytest
@@ -117,19 +116,20 @@ def test_oversize_length_is_treated_as_a_torn_tail(tmp_path) -> None:
 
 
 def test_fsync_at_least_every_second(tmp_path, monkeypatch) -> None:
+    now = [0.0]  # a fake clock: the test cannot be late however loaded the machine is
     calls: list[float] = []
     real = os.fsync
-    monkeypatch.setattr(rec.os, "fsync", lambda fd: (calls.append(time.monotonic()), real(fd)))
-    monkeypatch.setattr(rec, "FSYNC_S", 0.2)
-    w = RecordingWriter(tmp_path, "sync")
-    t_end = time.monotonic() + 1.0
-    while time.monotonic() < t_end:
+    monkeypatch.setattr(rec.os, "fsync", lambda fd: (calls.append(now[0]), real(fd)))
+    w = RecordingWriter(tmp_path, "sync", clock=lambda: now[0])
+    for _ in range(250):  # a box every 20 ms for 5 s
         w.write("boxes", box_frame(1))
-        time.sleep(0.02)
-    assert len(calls) >= 4  # every 0.2 s over 1 s
-    assert max(np.diff(calls)) < 0.2 + 0.1
+        now[0] += 0.02
+        w.tick()
+    assert len(calls) >= 4 and calls[0] <= rec.FSYNC_S + 0.021
+    assert max(np.diff(calls)) <= rec.FSYNC_S + 0.021
+    n = len(calls)
     w.close()
-    assert len(calls) >= 5  # and at close
+    assert len(calls) == n + 1  # and at close
 
 
 @pytest.mark.parametrize("name", ["../escape", "/abs", ".hidden", "a/b", "..", ".", "",
@@ -158,7 +158,9 @@ def test_bad_record_content_is_skipped_not_fatal(tmp_path) -> None:
     w = RecordingWriter(tmp_path, "bad")
     w.write("control", Click(control_id=1, x=1, y=2, part=0, frame_id=0))
     payload = msgpack.packb(["boxes", "msg", 1, b"not a message"])
-    w._file.write(rec.HEADER.pack(len(payload), zlib.crc32(payload)) + payload)
+    record = rec.HEADER.pack(len(payload), zlib.crc32(payload)) + payload
+    w._write_whole(record)
+    w._segment_bytes += len(record)
     w.write("boxes", box_frame(3))
     w.close()
     report = ReadReport()
@@ -170,3 +172,118 @@ def test_bad_record_content_is_skipped_not_fatal(tmp_path) -> None:
 def test_no_segments_is_an_error(tmp_path) -> None:
     with pytest.raises(RecordingError, match="no segment"):
         list(read_recording(tmp_path))
+
+
+# ------------------------------------------------------------------ a disk that refuses writes
+
+
+def test_a_folder_that_cannot_be_created_is_a_clear_error(tmp_path) -> None:
+    blocker = tmp_path / "recordings"
+    blocker.write_text("a file where the folder should be")
+    with pytest.raises(RecordingError, match=r"cannot record into .*recordings/take1"):
+        RecordingWriter(blocker, "take1")
+
+
+def test_a_read_only_folder_is_a_clear_error(tmp_path, monkeypatch) -> None:
+    import errno
+
+    real_open = os.open
+
+    def read_only(path, flags, *a):  # noqa: ANN001, ANN202 - os.open's signature
+        if flags & os.O_CREAT:
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+        return real_open(path, flags, *a)
+
+    monkeypatch.setattr(rec.os, "open", read_only)  # root ignores chmod, so the fs says no
+    with pytest.raises(RecordingError, match="Read-only file system.*--record-root"):
+        RecordingWriter(tmp_path, "take1")
+
+
+_REAL_WRITE = os.write
+
+
+class FullDisk:
+    """os.write that accepts ``room`` more bytes, then fails with ENOSPC (a short write first,
+    the way a real full disk tears a record)."""
+
+    def __init__(self, room: int) -> None:
+        self.room = room
+        self.real = _REAL_WRITE
+
+    def __call__(self, fd: int, data) -> int:  # noqa: ANN001 - bytes-like
+        import errno
+
+        if self.room <= 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        n = self.real(fd, bytes(data[: self.room]))
+        self.room -= n
+        return n
+
+
+def test_a_full_disk_holds_records_keeps_the_file_whole_and_loses_nothing(tmp_path,
+                                                                          monkeypatch) -> None:
+    w = RecordingWriter(tmp_path, "take")
+    for i in range(3):
+        w.write("boxes", box_frame(i))
+    disk = FullDisk(room=100)  # the next record tears after 100 bytes
+    monkeypatch.setattr(rec.os, "write", disk)
+    for i in range(3, 8):
+        w.write("boxes", box_frame(i))
+    assert "No space left on device" in w.error and w.pending == 5 and w.records == 3
+    # meanwhile the file on disk ends on a whole record: a reader sees the first 3, cleanly
+    report = ReadReport()
+    assert [r.message.frame_id for r in read_segment(w.path, report)] == [0, 1, 2]
+    assert not report.torn
+    disk.room = 1 << 30  # space again: the next retry writes everything, in order
+    w._last_try -= rec.RETRY_S
+    w.tick()
+    assert w.error == "" and w.pending == 0 and w.records == 8 and w.dropped == 0
+    w.write("boxes", box_frame(8))
+    w.close()
+    assert [r.message.frame_id for r in read_recording(w.dir)] == list(range(9))
+
+
+def test_while_the_disk_refuses_memory_is_capped_oldest_video_first(tmp_path,
+                                                                    monkeypatch) -> None:
+    w = RecordingWriter(tmp_path, "take")
+    monkeypatch.setattr(rec.os, "write", FullDisk(room=0))
+    for i in range(4):
+        w.write("video", video(i))
+        w.write("boxes", box_frame(i))
+    sizes = [len(r) for _, r in w._pending]  # video 0, box 0, video 1, ...
+    # room for everything but video 0 (plus slack for box 4 being a few bytes longer)
+    monkeypatch.setattr(rec, "MAX_PENDING_BYTES", w._pending_bytes + sizes[1] - sizes[0] + 16)
+    w.write("boxes", box_frame(4))
+    assert w.dropped == 1 and [k for k, _ in w._pending].count("jpeg") == 3
+    monkeypatch.setattr(rec.os, "write", FullDisk(room=1 << 30))
+    w.close()
+    got = [(r.stream, r.message.frame_id) for r in read_recording(w.dir)]
+    assert ("video", 0) not in got and ("video", 1) in got
+    assert [f for s, f in got if s == "boxes"] == [0, 1, 2, 3, 4]  # every box kept
+
+
+def test_a_killed_recorder_loses_nothing_it_was_given(tmp_path) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, time\n"
+        "from rt.recording import RecordingWriter\n"
+        "from tests.rt.doubles import box_frame\n"
+        "w = RecordingWriter(sys.argv[1], 'take')\n"
+        "for i in range(200):\n"
+        "    w.write('boxes', box_frame(i))\n"
+        "print(200, flush=True)\n"
+        "time.sleep(60)\n")
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], cwd=root,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "200"
+        proc.send_signal(signal.SIGKILL)  # no close, no fsync: only what the kernel holds
+        proc.wait(10)
+    finally:
+        proc.kill()
+    frames = [r.message.frame_id for r in read_recording(tmp_path / "take")]
+    assert frames == list(range(200))

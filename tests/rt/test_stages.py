@@ -214,4 +214,4 @@ def test_record_stage_writes_a_readable_recording(tmp_path, scene) -> None:
     recs = list(read_recording(tmp_path / "take"))
     assert [r.stream for r in recs] == ["video", "boxes", "control"]
     bad = open_worker(RecordWorker(root=str(tmp_path), name="../escape"), "record")
-    assert bad.counters()["bad_names"] == 1 and bad.writer is None
+    assert bad.counters()["refused"] == 1 and bad.writer is None

@@ -10,8 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+from bench.monitor import alive, children_of
 from rt.supervisor import Supervisor
-from tests.rt.conftest import alive, children_of
 from tests.rt.doubles import tick_graph_config
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -111,10 +111,37 @@ def test_a_crash_looping_stage_backs_off_and_the_rest_keeps_running(run_dir, sup
     sup = Supervisor(cfg, outputs=["relayed"], status=False)
     supervisors.append(sup)
     sup.start()
-    step_until(sup, lambda: False, 2.0)
-    broken = [e for e in sup.events if e.stage == "broken"]
-    assert 2 <= len(broken) <= 5  # 0 s, 0.5 s, 1 s, 2 s ... back-off
-    assert sup.report.counts.get("relayed", 0) > 10
+    from rt.supervisor import BACKOFF_S
+
+    def broken() -> list:
+        return [e for e in sup.events if e.stage == "broken" and e.respawn_ms is not None]
+
+    assert step_until(sup, lambda: len(broken()) >= 3, 30)
+    # each quick crash waits longer before the next start: 0 s, 0.5 s, 1 s (then 2 s, 5 s)
+    waits = [e.respawn_ms / 1e3 for e in broken()[:3]]
+    assert all(w >= b - 0.03 for w, b in zip(waits, BACKOFF_S, strict=False)), waits
+    n = sup.report.counts.get("relayed", 0)
+    assert n > 10 and step_until(sup, lambda: sup.report.counts["relayed"] > n + 5, 10)
+
+
+def test_a_stage_that_cannot_start_is_not_restarted_and_says_why(run_dir, supervisors) -> None:
+    import io
+
+    from rt.config import StageConfig
+
+    cfg = tick_graph_config(str(run_dir))
+    cfg.stages.append(StageConfig("nomodel", "tests.rt.doubles:MissingModelOnOpen"))
+    sup = Supervisor(cfg, outputs=["relayed"], status=False)
+    sup.err = io.StringIO()
+    supervisors.append(sup)
+    sup.start()
+    assert step_until(sup, lambda: any(e.stage == "nomodel" for e in sup.events), 20)
+    n = sup.report.counts.get("relayed", 0)
+    assert step_until(sup, lambda: sup.report.counts.get("relayed", 0) > n + 10, 10)
+    assert [e.exit_code for e in sup.events if e.stage == "nomodel"] == [4]  # once, no loop
+    said = sup.err.getvalue()
+    assert "stage nomodel cannot start: ModelFileError: generator model /nowhere/" in said
+    assert "not restarting" in said
 
 
 def test_a_hung_stage_is_killed_and_restarted(run_dir, supervisors) -> None:

@@ -110,6 +110,8 @@ def test_bind_is_loopback_only_unless_allowed(ep: str, ok: bool) -> None:
     else:
         with pytest.raises(TransportError, match="allow-remote"):
             check_bind(ep, allow_remote=False)
+        with pytest.raises(TransportError, match="without CURVE"):
+            check_bind(ep, allow_remote=True, curve=False)
         check_bind(ep, allow_remote=True)
 
 

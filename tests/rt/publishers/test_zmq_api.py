@@ -16,7 +16,7 @@ import zmq
 
 from models.skeleton import JOINT_NAMES
 from rt.publishers.zmq_api import API_VERSION, ZmqApiPublisher, decode_api, encode_api
-from rt.transport import TransportError
+from rt.transport import CurveKeys, TransportError
 from tests.rt.publishers.test_vmc import skeleton_frame
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -45,6 +45,39 @@ def test_other_versions_are_refused() -> None:
 def test_remote_bind_needs_allow_remote() -> None:
     with pytest.raises(TransportError, match="allow-remote"):
         ZmqApiPublisher("tcp://0.0.0.0:5599")
+
+
+def test_remote_bind_needs_curve_keys() -> None:
+    with pytest.raises(TransportError, match="without CURVE"):
+        ZmqApiPublisher("tcp://0.0.0.0:5599", allow_remote=True)
+
+
+def _first_frame(pub: ZmqApiPublisher, sub: zmq.Socket, tries: int = 60) -> dict | None:
+    for i in range(tries):  # ZeroMQ's slow joiner: send until the subscription is seen
+        pub.send(skeleton_frame(i, time.monotonic_ns()))
+        if sub.poll(20):
+            return decode_api(sub.recv_multipart())
+    return None
+
+
+def test_a_curve_api_serves_only_clients_with_the_keys() -> None:
+    keys = CurveKeys.generate()
+    pub = ZmqApiPublisher("tcp://127.0.0.1:*", curve=keys)
+    ctx = zmq.Context.instance()
+    good, plain = ctx.socket(zmq.SUB), ctx.socket(zmq.SUB)
+    good.curve_secretkey, good.curve_publickey = keys.client_secret, keys.client_public
+    good.curve_serverkey = keys.server_public
+    try:
+        for s in (good, plain):
+            s.setsockopt(zmq.SUBSCRIBE, b"skeleton")
+            s.connect(pub.endpoint)
+        got = _first_frame(pub, good)
+        assert got is not None and got["type"] == "skeleton"
+        assert _first_frame(pub, plain, tries=10) is None  # no keys: nothing, ever
+    finally:
+        good.close(0)
+        plain.close(0)
+        pub.close()
 
 
 def test_subscriber_receives_frames() -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -176,3 +177,12 @@ async def test_hub_survives_bad_stream_messages_and_a_failing_frame() -> None:
     assert hub.rejected == 2 and hub.failures == 1
     assert any(isinstance(m, str) and '"boxes"' in m for m in ws.sent)  # the good message
     assert any(isinstance(m, bytes) for m in ws.sent)  # frame 2 after frame 1 failed
+
+
+def test_a_prompt_of_ground_clicks_only_is_refused_with_the_reason() -> None:
+    body = {"type": "prompt", "frame_id": 3,
+            "points": [{"part": "ground", "x": 10, "y": 20}, {"part": "ground", "x": 30, "y": 5}]}
+    with pytest.raises(RequestError, match="only ground-board clicks; click at least one part"):
+        parse_control(body, lambda _fid: (640, 480))
+    body["points"].append({"part": 0, "x": 100, "y": 100})
+    assert len(parse_control(body, lambda _fid: (640, 480))) == 3

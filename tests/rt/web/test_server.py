@@ -199,3 +199,41 @@ async def test_bvh_of_the_live_take_and_of_a_recording(web, control_hub, tmp_pat
     # a Reset from the page starts a new live take
     await client.post("/api/control", json={"type": "reset"}, headers=TOKEN)
     assert (await client.get("/api/bvh", headers=TOKEN)).status == 404
+
+
+async def test_page_warns_while_the_camera_sends_no_frames(web) -> None:  # noqa: ANN001
+    import time
+
+    from rt.web.streams import StreamHub
+
+    client, ctx = web
+    hub = ctx.hub
+    fresh = StreamHub(["head"])  # nothing arrived yet: quiet at first, then a warning
+    assert fresh.stats()["warnings"] == []
+    fresh.started -= 3.0
+    assert fresh.stats()["warnings"][0].startswith(
+        "camera: no frames yet after 3.0 s — is it plugged in? the capture stage keeps retrying")
+    def camera(st: dict) -> list[str]:
+        return [w for w in st["warnings"] if w.startswith("camera")]
+
+    async def stats_until(ws, ok) -> dict:  # noqa: ANN001 - stats queued earlier are skipped
+        for _ in range(40):
+            st = await _next(ws, "stats")
+            if ok(st):
+                return st
+        raise AssertionError(f"no such stats message; last: {st}")
+
+    task = asyncio.create_task(hub.stats_loop(period_s=0.05))
+    try:
+        async with client.ws_connect("/ws", headers=TOKEN) as ws:
+            await _next(ws, "hello")
+            assert camera(await _next(ws, "stats")) == []  # frames flow
+            # the last frame came 4 s ago: the camera was unplugged
+            hub.on_message("video", video(8), recv_ns=time.monotonic_ns() - 4_000_000_000)
+            st = await stats_until(ws, camera)
+            assert st["warnings"][0].startswith("camera: no frames for 4.")
+            assert st["warnings"][0].endswith(" s — disconnected? the capture stage is retrying")
+            hub.on_message("video", video(9))  # it is back: the warning goes
+            await stats_until(ws, lambda st: not camera(st))
+    finally:
+        task.cancel()
