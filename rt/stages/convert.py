@@ -51,15 +51,25 @@ def message_to_frame(msg: VideoFrame, intrinsics=None, world_from_camera=None): 
 def estimate_to_boxes(est, stamps: tuple = (),  # noqa: ANN001 - BoxEstimate
                       part_ids: np.ndarray | None = None) -> BoxFrame:
     """The sliding window's BoxEstimate -> BoxFrame (K <= 8). part_ids: (K,) the UI's part
-    index of each pipeline part (default 0..K-1)."""
+    index of each pipeline part (default 0..K-1). A part whose corners or confidence are not
+    finite in float32 (a failed fit: NaN, inf, or beyond float32's range) is sent as missing:
+    ``valid`` False, corners 0, confidence 0 (see :func:`nonfinite_parts`)."""
     k = min(len(est.corners), MAX_BOXES)
     ids = np.arange(k) if part_ids is None else np.asarray(part_ids)[:k]
-    corners = np.asarray(est.corners[:k], np.float32)
-    corners = np.nan_to_num(corners, nan=0.0, posinf=0.0, neginf=0.0)
+    with np.errstate(over="ignore", invalid="ignore"):  # out of float32 range -> inf: caught
+        corners = np.asarray(est.corners[:k], np.float32)  # (k, 8, 3)
+        conf = np.asarray(est.confidence[:k], np.float32)  # (k,)
+    bad = nonfinite_parts(corners, conf)
     return BoxFrame(frame_id=est.frame_id, capture_ns=est.capture_ns, stamps=stamps,
-                    corners=corners, part_ids=ids.astype(np.uint8),
-                    valid=np.asarray(est.valid[:k], bool),
-                    confidence=np.clip(np.asarray(est.confidence[:k], np.float32), 0, 1))
+                    corners=np.where(bad[:, None, None], np.float32(0), corners),
+                    part_ids=ids.astype(np.uint8),
+                    valid=np.asarray(est.valid[:k], bool) & ~bad,
+                    confidence=np.clip(np.where(bad, np.float32(0), conf), 0, 1))
+
+
+def nonfinite_parts(corners: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+    """(K,) bool: parts whose corners (K, 8, 3) or confidence (K,) are not all finite."""
+    return ~(np.isfinite(corners).all(axis=(1, 2)) & np.isfinite(confidence))
 
 
 def tracks_to_message(tracks, frame_id: int, capture_ns: int, stamps: tuple = (),  # noqa: ANN001

@@ -40,11 +40,20 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from rt.messages import GROUND_PART, Click, ControlMessage, DataMessage, Reset, VideoFrame
+from rt.messages import (
+    GROUND_PART,
+    BoxFrame,
+    Click,
+    ControlMessage,
+    DataMessage,
+    Reset,
+    VideoFrame,
+)
 from rt.stages.convert import (
     estimate_to_boxes,
     labels_to_message,
     message_to_frame,
+    nonfinite_parts,
     tracks_to_message,
 )
 from rt.worker import Emit, Input, Worker, WorkerContext
@@ -213,9 +222,7 @@ class TrackWorker(Worker):
             out.append(("masks", labels_to_message(lut[res.labels], res.frame_id,
                                                    res.capture_ns, stamps)))
         if res.boxes is not None:
-            st = self.ring.get(res.boxes.frame_id, ((), None))[0]
-            est = self._finite(res.boxes)
-            out.append(("boxes_cam", estimate_to_boxes(est, st, ids[: len(est.valid)])))
+            out.append(("boxes_cam", self._boxes(res.boxes, ids)))
         for ev in res.events:
             if ev.level == "warning":
                 self.stats["warnings"] += 1
@@ -223,16 +230,12 @@ class TrackWorker(Worker):
                     self.log(f"frame {ev.frame_id}: {ev.message}")
         return out
 
-    def _finite(self, est):  # noqa: ANN001, ANN202 - BoxEstimate -> BoxEstimate
-        """``est`` with every part whose corners or confidence are not finite marked missing
-        (corners zeroed, confidence 0): counted and logged, never sent as valid."""
-        corners = np.asarray(est.corners, np.float64)
-        conf = np.asarray(est.confidence, np.float64)
-        bad = ~(np.isfinite(corners).all(axis=(1, 2)) & np.isfinite(conf))
-        if not bad.any():
-            return est
-        import dataclasses
-
+    def _say_nonfinite(self, est) -> None:  # noqa: ANN001 - a BoxEstimate
+        """Count and log the parts of ``est`` whose box is not finite (NaN/inf from a failed
+        fit); :func:`estimate_to_boxes` sends them as missing."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            bad = nonfinite_parts(np.asarray(est.corners, np.float32),
+                                  np.asarray(est.confidence, np.float32))
         for k in np.flatnonzero(bad):
             self.stats["nonfinite_boxes"] += 1
             n = self.stats["nonfinite_boxes"]
@@ -240,17 +243,17 @@ class TrackWorker(Worker):
                 name = est.names[k] if k < len(est.names) else f"part{k}"
                 self.log(f"frame {est.frame_id}: part {name!r} has a non-finite box (NaN or "
                          f"inf corners/confidence): sent as missing (#{n})")
-        corners = np.where(bad[:, None, None], 0.0, np.nan_to_num(corners))
-        return dataclasses.replace(est, corners=corners, valid=np.asarray(est.valid) & ~bad,
-                                   confidence=np.where(bad, 0.0, conf))
+
+    def _boxes(self, est, ids: np.ndarray) -> BoxFrame:  # noqa: ANN001 - a BoxEstimate
+        self._say_nonfinite(est)
+        st = self.ring.get(est.frame_id, ((), None))[0]
+        return estimate_to_boxes(est, st, ids[: len(est.valid)])
 
     def flush(self) -> Iterable[Emit]:
         if self.pipe is None or not self.pipe.names:
             return ()
         ids = np.array(self.part_ids + list(range(len(self.part_ids), 8)))[:8]
-        return [("boxes_cam", estimate_to_boxes(
-            est, self.ring.get(est.frame_id, ((), None))[0], ids[: len(est.valid)]))
-                for est in map(self._finite, self.pipe.flush())]
+        return [("boxes_cam", self._boxes(est, ids)) for est in self.pipe.flush()]
 
     # ------------------------------------------------------------------ recovery
 

@@ -666,3 +666,21 @@ def test_generator_stage_says_when_a_prompt_is_cut_or_refused(monkeypatch) -> No
     assert w.gen.text is before and w.counters()["text_refused"] == 1
     assert w.lines[-1] == ("text prompt refused (14 characters): text-encoder weights not "
                            "found: /x/minilm_l6_int8.npz; the previous prompt stays")
+
+
+def test_estimate_to_boxes_sends_nonfinite_parts_as_missing() -> None:
+    """The shared conversion itself never sends a NaN, inf or float32-overflowing box as valid
+    (whoever calls it; the track stage only counts and logs them)."""
+    from types import SimpleNamespace
+
+    from rt.stages.convert import estimate_to_boxes
+
+    corners = np.ones((4, 8, 3))
+    corners[1, 2, 0] = np.nan
+    corners[2, 0, 1] = 1e300  # finite in float64, inf in the message's float32
+    est = SimpleNamespace(frame_id=3, capture_ns=7, corners=corners,
+                          valid=np.ones(4, bool), confidence=np.array([0.9, 0.8, 0.7, np.inf]))
+    b = estimate_to_boxes(est)
+    assert b.valid.tolist() == [True, False, False, False]
+    assert np.isfinite(b.corners).all() and (b.corners[1:] == 0).all()
+    assert b.confidence.tolist() == pytest.approx([0.9, 0.0, 0.0, 0.0])
