@@ -11,6 +11,7 @@ on the strip.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -32,10 +33,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after this many frames (default: the whole video)")
     parser.add_argument("--hfov", type=float, default=60.0,
                         help="assumed horizontal field of view in degrees (default 60)")
+    parser.add_argument("--json", metavar="OUT", default=None,
+                        help="write the masks' stability report (capture.stability: per part "
+                             "tracked_frac, lost_frames, area_ratio_min/max, leak_frac, "
+                             "max_overlap; ms_per_frame) to this JSON file")
     parser.add_argument("--distance", type=float, default=1.0,
                         help="assumed distance in metres from the camera to the object's base "
                              "when there is no ground calibration (default 1.0)")
     add_plugin_arguments(parser, depth=True)
+    from capture.calibration import add_intrinsics_argument
+
+    add_intrinsics_argument(parser)
 
 
 def _strip(images: list[np.ndarray], caption: list[str]) -> np.ndarray:
@@ -59,18 +67,23 @@ def run(args: argparse.Namespace) -> int:
     from capture.prompts import PromptError, parse_clicks
     from capture.sources.base import SourceError
     from capture.sources.video_file import VideoFileSource
+    from capture.stability import StabilityReport, format_report
     from capture.types import CameraIntrinsics
 
     if not Path(args.video).is_file():
         print(f"capture show: video {args.video!r} not found", file=sys.stderr)
         return 2
+    from capture.calibration import CalibrationError, read_camera_file
+
     try:
+        intr, wfc = (read_camera_file(args.intrinsics) if args.intrinsics
+                     else (None, None))
         prompts = parse_clicks(args.clicks)
         pipe = CapturePipeline(PipelineConfig(
             segmenter_model=args.segmenter, tracker_model=args.tracker,
             depth_model=args.depth_model, hfov_deg=args.hfov,
-            assumed_distance_m=args.distance))
-    except (PromptError, ModelError) as exc:
+            assumed_distance_m=args.distance, intrinsics=intr, world_from_camera=wfc))
+    except (PromptError, ModelError, CalibrationError) as exc:
         print(f"capture show: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
@@ -80,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     drawn: list[np.ndarray] = []
     writer = None
     stage: dict[str, list[float]] = {}
+    report = StabilityReport(prompts.names)
     n = 0
 
     def draw(boxes) -> None:  # noqa: ANN001 - a BoxEstimate
@@ -111,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
                 for k, v in res.stage_ms.items():
                     stage.setdefault(k, []).append(v)
             held[frame.frame_id] = (frame.image, res)
+            report.add(frame.frame_id, frame.image, res.labels)
             for ev in res.events:
                 if ev.level == "warning":
                     print(f"frame {ev.frame_id}: {ev.message}", file=sys.stderr)
@@ -143,4 +158,9 @@ def run(args: argparse.Namespace) -> int:
     med = {k: float(np.median(v)) for k, v in stage.items()}
     print("per-stage median ms: " + ", ".join(f"{k} {v:.1f}" for k, v in med.items()))
     print(f"wrote {out}.mp4 and {out}_strip.png")
+    stability = report.to_json(med.get("total"))
+    print(format_report(stability))
+    if args.json:
+        Path(args.json).write_text(json.dumps(stability, indent=1))
+        print(f"wrote {args.json}")
     return 0

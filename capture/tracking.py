@@ -9,6 +9,11 @@ Every track carries an ``anchor``: its 3D position in its part's box frame (metr
 the lifting stage fills it; anchors travel with the tracks through deletion and resampling, so
 the box stage can fit a rigid motion from anchors to current observations.
 
+Rigid vote: each frame, the tracks of a part are fitted with one 2D similarity motion (RANSAC);
+tracks that do not move with it are dropped from the part (they slid onto a neighbour or the
+background), and the fit is kept in ``motions`` (part -> (2, 3) previous-to-current pixels)
+for the segmenter.
+
 Arrays: ``points`` (N, 2) float32 pixels (x, y) of the full-resolution image; ``part`` (N,)
 int32 part index k (label k + 1 in the label image); ``ids`` (N,) int64 unique per track;
 ``anchor`` (N, 3) float64 part-frame metres.
@@ -37,6 +42,11 @@ class TrackerConfig:
     fb_max_px: float = 1.0  # forward-backward error above this marks a track lost
     lost_frac: float = 0.7  # resample a part once this share of its tracks is lost (paper)
     erode_px: int = 3  # sample queries away from mask borders (mixed pixels, occlusion edges)
+    rigid_px: float = 2.0  # a track further than this from its part's fitted 2D similarity
+    # motion (RANSAC) did not move with the part: dropped from it
+    rigid_min: int = 6  # tracks a part needs for the rigid vote (fewer: all kept)
+    rigid_keep: float = 0.5  # a fit explaining fewer of the part's tracks is not a rigid motion
+    # (a part turning in depth, a fold): no vote that frame
 
 
 @dataclass
@@ -70,6 +80,7 @@ class LKTracker:
         self._lost_points = np.zeros((0, 2), np.float32)
         self._lost_part = np.zeros(0, np.int32)
         self._lost_ids = np.zeros(0, np.int64)
+        self.motions: dict[int, np.ndarray] = {}  # part -> (2, 3) last frame's rigid motion
 
     # ------------------------------------------------------------------ sampling
 
@@ -143,6 +154,7 @@ class LKTracker:
             new, ok = self._flow(self._prev, cur, self.points)
             h, w = gray.shape[:2]
             ok &= (new[:, 0] >= 0) & (new[:, 0] <= w - 1) & (new[:, 1] >= 0) & (new[:, 1] <= h - 1)
+            ok &= self._rigid_vote(self.points, new, ok)
             self.points = new.astype(np.float32)
             lost = int((~ok).sum())
             self._remember_lost(~ok)
@@ -151,6 +163,27 @@ class LKTracker:
             self._remember_lost(np.zeros(len(self.points), bool))
         self._prev = cur
         return lost
+
+    def _rigid_vote(self, old: np.ndarray, new: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        """(N,) bool: tracks that move with their part's fitted similarity (RANSAC); sets
+        ``motions``. Parts with too few tracks, or whose fit explains too few, keep all."""
+        c = self.cfg
+        keep = np.ones(len(old), bool)
+        self.motions = {}
+        for k in np.unique(self.part):
+            sel = np.flatnonzero((self.part == k) & ok)
+            if len(sel) < c.rigid_min:
+                continue
+            a, inl = cv2.estimateAffinePartial2D(old[sel], new[sel], method=cv2.RANSAC,
+                                                 ransacReprojThreshold=c.rigid_px)
+            if a is None or inl is None:
+                continue
+            inl = inl.ravel() > 0
+            if inl.mean() < c.rigid_keep:
+                continue
+            self.motions[int(k)] = a
+            keep[sel[~inl]] = False
+        return keep
 
     def drop_outside(self, labels: np.ndarray, dilate_px: int = 2) -> int:
         """Drop tracks whose pixel is not on their own part (slid onto an occluder or another

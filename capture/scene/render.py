@@ -245,3 +245,42 @@ def draw_hand(image: np.ndarray, depth: np.ndarray, labels: np.ndarray, skin: np
     depth[sel] = z
     labels[sel] = 0
     return sel
+
+
+class PhotoBackground:
+    """A busy photographic-looking background that moves: a larger
+    :func:`capture.scene.textures.photo_texture` panned over the frame along a smooth
+    Lissajous path (``pan_px`` amplitude), with a slow brightness drift.
+    frame(t) -> (H, W, 3) uint8 BGR."""
+
+    def __init__(self, width: int, height: int, seed: int = 0, pan_px: float = 14.0) -> None:
+        from capture.scene.textures import photo_texture
+
+        self.w, self.h = width, height
+        self.pad = int(np.ceil(pan_px)) + 2
+        self.pan = float(pan_px)
+        self.texture = photo_texture(seed, height + 2 * self.pad, width + 2 * self.pad)
+
+    def frame(self, t: float) -> np.ndarray:
+        dx = self.pan * np.sin(2 * np.pi * 0.23 * t)
+        dy = 0.6 * self.pan * np.sin(2 * np.pi * 0.37 * t + 1.0)
+        m = np.float32([[1, 0, self.pad + dx], [0, 1, self.pad + dy]])
+        out = cv2.warpAffine(self.texture, m, (self.w, self.h),
+                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                             borderMode=cv2.BORDER_REFLECT)
+        gain = 1.0 + 0.04 * np.sin(2 * np.pi * 0.11 * t)
+        return cv2.convertScaleAbs(out, alpha=gain)
+
+
+def soften_edges(image: np.ndarray, mask: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Blur image (H, W, 3) uint8 in a band around the border of mask (H, W) uint8 (fur and
+    defocus: a soft silhouette). -> (H, W, 3) uint8."""
+    if sigma_px <= 0 or not mask.any():
+        return image
+    r = max(1, int(np.ceil(2 * sigma_px)))
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    band = cv2.dilate(mask, k) > cv2.erode(mask, k)
+    soft = cv2.GaussianBlur(image, (0, 0), sigma_px)
+    out = image.copy()
+    out[band] = soft[band]
+    return out

@@ -104,3 +104,81 @@ def skin_texture(seed: int, h: int, w: int) -> np.ndarray:
     rng = np.random.default_rng([seed, 999])
     k = 1.0 + 0.08 * _low_freq(rng, h, w, 9)[..., None]
     return np.clip(np.array(SKIN_BGR, dtype=np.float32) * k, 0, 255).astype(np.uint8)
+
+
+#: The plush scene's one fabric colour (BGR): a light teddy beige.
+PLUSH_BGR = (150, 188, 218)
+
+
+def plush_face_texture(rng: np.random.Generator, size_m: tuple[float, float],
+                       base_bgr: tuple[int, int, int] = PLUSH_BGR) -> np.ndarray:
+    """One face of fur: the base colour with soft low-frequency shading, short fibre streaks
+    and fine grain, no patches or seams. size_m: (width, height) metres -> (h, w, 3) uint8."""
+    w = max(8, int(round(size_m[0] * TEXELS_PER_M)))
+    h = max(8, int(round(size_m[1] * TEXELS_PER_M)))
+    base = np.array(base_bgr, dtype=np.float32)
+    shade = 1.0 + 0.07 * _low_freq(rng, h, w, 4)
+    fibres = rng.normal(0.0, 1.0, size=(h, w)).astype(np.float32)
+    angle = float(rng.uniform(0, 180))
+    kernel = np.zeros((9, 9), np.float32)
+    kernel[4, :] = 1.0 / 9.0
+    rot = cv2.getRotationMatrix2D((4, 4), angle, 1.0)
+    kernel = cv2.warpAffine(kernel, rot, (9, 9))
+    fibres = cv2.filter2D(fibres, -1, kernel / max(float(kernel.sum()), 1e-6))
+    fibres *= 1.0 / max(float(fibres.std()), 1e-6)
+    k = shade + 0.05 * fibres
+    tex = base[None, None, :] * k[..., None] + rng.normal(0.0, 3.0, size=(h, w, 1))
+    return np.clip(tex, 0, 255).astype(np.uint8)
+
+
+def plush_textures(seed: int, half_extents: np.ndarray) -> list[list[np.ndarray]]:
+    """Every part's six faces in the same plush fabric (face order of
+    :func:`capture.scene.render.box_faces`); half_extents (K, 3) metres."""
+    out = []
+    for part, half in enumerate(np.asarray(half_extents, dtype=np.float64)):
+        rng = np.random.default_rng([seed, part, 17])
+        faces = []
+        for a in range(3):
+            b, c = (a + 1) % 3, (a + 2) % 3
+            for _sign in (-1, 1):
+                faces.append(plush_face_texture(rng, (2 * half[b], 2 * half[c])))
+        out.append(faces)
+    return out
+
+
+def photo_texture(seed: int, h: int, w: int) -> np.ndarray:
+    """(h, w, 3) uint8 BGR busy photographic-looking scene: 1/f colour noise (surfaces,
+    shading), many soft-edged shapes in saturated and skin/beige colours (prints, objects,
+    hands: some close to the plush colour), fine sensor grain."""
+    rng = np.random.default_rng([seed, 4242])
+    img = np.zeros((h, w, 3), np.float32)
+    for octave in range(1, 7):  # 1/f: larger structures are stronger
+        cells = 2 ** octave
+        small = rng.normal(0.0, 1.0, size=(cells, max(2, cells * w // h), 3)).astype(np.float32)
+        img += cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC) * (40.0 / octave)
+    img += np.array(rng.uniform(70, 150, size=3), np.float32)
+    n_shapes = max(40, h * w // 2500)
+    for _ in range(n_shapes):
+        u = rng.uniform()
+        if u < 0.15:
+            colour = np.array(PLUSH_BGR, np.float64) * rng.uniform(0.8, 1.1)  # look-alikes
+        elif u < 0.3:
+            colour = np.array(SKIN_BGR, np.float64) * rng.uniform(0.8, 1.1)
+        else:
+            colour = rng.uniform(0, 255, size=3)
+        c = tuple(float(v) for v in np.clip(colour, 0, 255))
+        x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+        s = int(rng.integers(6, max(8, min(h, w) // 6)))
+        kind = rng.integers(0, 3)
+        if kind == 0:
+            cv2.ellipse(img, (x, y), (s, int(s * rng.uniform(0.3, 1.0))),
+                        float(rng.uniform(0, 180)), 0, 360, c, -1, cv2.LINE_AA)
+        elif kind == 1:
+            pts = (rng.normal(0, s, size=(5, 2)) + [x, y]).astype(np.int32)
+            cv2.fillPoly(img, [cv2.convexHull(pts)], c, cv2.LINE_AA)
+        else:
+            end = (x + int(rng.integers(-3 * s, 3 * s)), y + int(rng.integers(-3 * s, 3 * s)))
+            cv2.line(img, (x, y), end, c, int(rng.integers(2, 7)), cv2.LINE_AA)
+    img = cv2.GaussianBlur(img, (0, 0), 0.8)
+    img += rng.normal(0.0, 3.0, size=(h, w, 1)).astype(np.float32)
+    return np.clip(img, 0, 255).astype(np.uint8)

@@ -16,17 +16,22 @@ Per frame, on a downscaled copy (long side ``work_side`` px):
 
 Colour models adapt slowly (background fast, parts slow) so that lighting drift and a new
 occluder's colour are learnt. A part whose mask vanished is looked for again around where it
-was last seen, by colour. Prompting seeds a part's colour model from a disk around its clicks
-against the frame border, takes the connected region that model and a Lab flood-fill agree on,
-and splits regions that touch between parts by watershed from the clicks.
+was last seen, by colour, and anywhere near the object by the ORB features of its first-frame
+region (:mod:`capture.segmentation.recovery`), without a new click. Prompting seeds a part's
+colour model from a disk around its clicks against the frame border, takes the connected region
+that model and a Lab flood-fill agree on, finds where the object ends by watershed from the
+clicks, and splits same-coloured parts by geodesic distance to their clicks inside it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from capture.segmentation.recovery import PartRecovery
 
 _BG = 255  # watershed marker of the background
 _NBINS = 8 * 16 * 16  # L: 8 bins over [0, 256); a, b: 16 bins over [64, 192) (clipped)
@@ -61,6 +66,10 @@ class AppearanceConfig:
     roi_margin: float = 0.3  # of the masks' box size: room for one frame of motion and growth
     roi_min_px: int = 24  # px, the margin's floor (small or thin objects)
     prompt_grow: float = 0.15  # of the image's long side around the clicks on a prompt
+    geodesic_split: bool = False  # prompt: where same-coloured parts' regions overlap, split
+    # them by geodesic distance to their clicks (else by the watershed's image gradients). Off
+    # by default: on the synthetic 6-part eval it cost mask IoU (0.787 -> 0.776) and box
+    # rotation (3.1 -> 6.3 deg); on the teddy it splits the legs better at the prompt
 
 
 def _colour_index(small_bgr: np.ndarray) -> np.ndarray:
@@ -85,6 +94,26 @@ def _histogram(idx: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return (h / h.sum()).astype(np.float32)
 
 
+def geodesic_labels(seed: np.ndarray, mask: np.ndarray, max_iter: int = 1000) -> np.ndarray:
+    """Grow the labels of seed (h, w) uint8 (0 = none) inside mask (h, w) bool, one pixel per
+    step (3x3), until every pixel of mask connected to a seed has the label of the nearest
+    seed (ties: the larger label). -> (h, w) uint8."""
+    lab = seed.copy()
+    lab[~mask] = 0
+    free = mask & (lab == 0)
+    k3 = np.ones((3, 3), np.uint8)
+    for _ in range(max_iter):
+        if not free.any():
+            break
+        grow = cv2.dilate(lab, k3)
+        take = free & (grow > 0)
+        if not take.any():
+            break
+        lab[take] = grow[take]
+        free &= ~take
+    return lab
+
+
 class AppearanceSegmenter:
     """Classical real-time segmenter (module docstring); :class:`capture.segmentation.Segmenter`.
 
@@ -102,6 +131,7 @@ class AppearanceSegmenter:
         self.labels: np.ndarray | None = None  # (H, W) uint8, full resolution
         self.gray: np.ndarray | None = None  # (H, W) uint8 previous frame
         self.last_region: dict[int, np.ndarray] = {}  # part -> last non-empty (H, W) bool mask
+        self.recovery = PartRecovery()  # first-frame features of each part (recovery.py)
         self.dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
         self._k3 = np.ones((3, 3), np.uint8)
 
@@ -160,7 +190,8 @@ class AppearanceSegmenter:
 
     def _finish(self, image: np.ndarray, small: np.ndarray, markers: np.ndarray,
                 idx: np.ndarray, roi: tuple[int, int, int, int], learn_fg: float,
-                best: np.ndarray | None = None) -> np.ndarray:
+                best: np.ndarray | None = None,
+                split: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
         cv2.watershed(cv2.medianBlur(small, 5), markers)  # blur: texture is not a part boundary
         lab = markers.copy()
         lab[(lab == _BG) | (lab < 0)] = 0
@@ -168,6 +199,8 @@ class AppearanceSegmenter:
         edge = markers < 0  # watershed ridges: give them the neighbouring part label
         if edge.any():
             lab[edge] = cv2.dilate(lab, self._k3)[edge]
+        if split is not None:
+            lab = split(lab)
         self._learn(idx, lab, learn_fg, best)
         h, w = image.shape[:2]
         x0, y0, x1, y1 = roi
@@ -321,7 +354,33 @@ class AppearanceSegmenter:
             if self.cfg.seed_disks:
                 markers[core] = k + 1
         self.bg = None  # re-learnt from this frame's background
-        return self._finish(image, small, markers, idx, roi, learn_fg=0.0)
+
+        def split(lab: np.ndarray) -> np.ndarray:
+            """Where several same-coloured parts' regions overlap, the image has no border
+            between them (a teddy's legs): those pixels go to the part whose clicks (or whose
+            unambiguous pixels) are nearest inside the object (geodesic), not to wherever the
+            watershed's gradients happened to split them."""
+            ids = np.array(sorted(clicks), np.int64)
+            obj = np.isin(lab, ids + 1)
+            if not obj.any() or len(ids) < 2:
+                return lab
+            shared = (np.stack([regions[k] for k in ids]).sum(axis=0) >= 2) & obj
+            if not shared.any():
+                return lab
+            seed = np.where(obj & ~shared, lab, 0).astype(np.uint8)
+            for k, p in clicks.items():
+                for x, y in p:
+                    cv2.circle(seed, (round(x), round(y)), r_seed, k + 1, -1)
+            seed[~obj] = 0
+            grown = geodesic_labels(seed, obj)
+            out = lab.copy()
+            out[shared] = grown[shared]
+            return out
+
+        labels = self._finish(image, small, markers, idx, roi, learn_fg=0.0,
+                              split=split if self.cfg.geodesic_split else None)
+        self.recovery.remember(self.gray, labels, sorted(seeds))
+        return labels
 
     # ------------------------------------------------------------------ tracking frames
 
@@ -331,9 +390,19 @@ class AppearanceSegmenter:
             raise RuntimeError("segmenter.update() before prompt(): click the parts first")
         c = self.cfg
         boxes = self._label_boxes(self.labels)
-        for k in self.fg:  # vanished parts: look around where they were last seen
-            if k in self.last_region and not (self.labels == k + 1).any():
+        vanished = [k for k in self.fg if not (self.labels == k + 1).any()]
+        for k in vanished:  # vanished parts: look around where they were last seen
+            if k in self.last_region:
                 boxes += self._label_boxes(self.last_region[k])
+        found: dict[int, np.ndarray] = {}
+        if vanished and self.recovery.templates:
+            # ... and anywhere near the object by the features of their first-frame regions
+            x0, y0, x1, y1 = self._roi(image.shape[:2], boxes)
+            near = np.zeros(image.shape[:2], bool)
+            near[y0:y1, x0:x1] = True
+            found = self.recovery.search(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), vanished, near)
+            for m in found.values():
+                boxes += self._label_boxes(m)
         roi = self._roi(image.shape[:2], boxes)
         s, small, idx, gray, warped = self._prepare(image, roi)
         h, w = idx.shape
@@ -377,6 +446,12 @@ class AppearanceSegmenter:
                 core = near & ~union & (post[i] > c.grow_post)
                 if core.sum() < 0.2 * max(int(last.sum()), 1):
                     core[:] = False
+                union |= core
+            if not core.any() and k in found:  # found again by its features: its first-frame
+                # region moved there, where no other part is and the colour agrees
+                fm = self._crop(found[k].astype(np.uint8), roi, s, nearest=True)
+                core = ((cv2.erode(fm, self._k3, iterations=c.band_px) > 0) & ~union
+                        & (ratio[i] > c.fg_ratio))
                 union |= core
             markers[core] = k + 1
             pts = np.asarray(hints.get(k, np.zeros((0, 2))), np.float64).reshape(-1, 2)
