@@ -199,3 +199,60 @@ def read_opencv_intrinsics(path: str | Path) -> CameraIntrinsics:
     dist = () if d is None else tuple(float(v) for v in d.ravel()[:5])
     return CameraIntrinsics(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
                             w, h, dist)
+
+
+#: Horizontal field of view (degrees) assumed by every command without ``--intrinsics``.
+DEFAULT_HFOV_DEG = 60.0
+
+
+def read_camera_file(path: str | Path) -> tuple[CameraIntrinsics, np.ndarray | None]:
+    """The camera of ``--intrinsics FILE``: the JSON that ``dancingbox capture calibrate
+    --json`` writes (fx, fy, cx, cy, width, height[, dist][, ground.world_from_camera]) or an
+    OpenCV calibration YAML/XML. Returns (intrinsics, world_from_camera (4, 4) or None when
+    the file has no ground). CalibrationError naming the file when it cannot be used."""
+    import json
+
+    p = Path(path)
+    if not p.is_file():
+        raise CalibrationError(f"--intrinsics {p}: no such file")
+    if p.suffix.lower() != ".json":
+        return read_opencv_intrinsics(p), None
+    try:
+        d = json.loads(p.read_text())
+        intr = CameraIntrinsics(float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]),
+                                int(d["width"]), int(d["height"]),
+                                tuple(float(v) for v in d.get("dist", [])))
+        ground = d.get("ground") or {}
+        wfc = ground.get("world_from_camera") if isinstance(ground, dict) else None
+        wfc = None if wfc is None else np.asarray(wfc, dtype=np.float64).reshape(4, 4)
+    except (ValueError, KeyError, TypeError) as e:
+        raise CalibrationError(f"--intrinsics {p}: {type(e).__name__}: {e} (expected the JSON "
+                               "of `dancingbox capture calibrate --json`)") from None
+    if not (intr.fx > 0 and intr.fy > 0 and intr.width > 0 and intr.height > 0):
+        raise CalibrationError(f"--intrinsics {p}: fx, fy, width and height must be > 0")
+    return intr, wfc
+
+
+def fit_to_size(intr: CameraIntrinsics, width: int, height: int) -> CameraIntrinsics:
+    """Intrinsics calibrated at one resolution used at another (same field of view: the
+    camera scaled its image): focal lengths and principal point scale with the image."""
+    if intr.width in (0, width) and intr.height in (0, height):
+        return intr
+    sx, sy = width / intr.width, height / intr.height
+    return CameraIntrinsics(intr.fx * sx, intr.fy * sy, intr.cx * sx, intr.cy * sy, width,
+                            height, intr.dist)
+
+
+def add_intrinsics_argument(parser) -> None:  # noqa: ANN001 - argparse
+    """``--intrinsics FILE`` shared by live, process and capture show."""
+    parser.add_argument("--intrinsics", default=None, metavar="FILE",
+                        help="camera calibration: the JSON of `dancingbox capture calibrate "
+                             "--json` (intrinsics, and the ground when it has one) or an "
+                             "OpenCV YAML; without it a "
+                             f"{DEFAULT_HFOV_DEG:g} degree horizontal field of view is assumed")
+
+
+def default_fov_note() -> str:
+    """The line printed when no intrinsics are given."""
+    return (f"no --intrinsics: assuming a {DEFAULT_HFOV_DEG:g} degree horizontal field of view, "
+            "square pixels, principal point at the image centre")

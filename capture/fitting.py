@@ -17,11 +17,19 @@ good). Per frame the pipeline calls :meth:`PartFitter.measure` for each part:
 to the old pose (orientation carries on): for a part that shows much more of itself than when
 its box was made, and for a lost part seen well again.
 
-Monocular, the anchors start on a shape prior (:mod:`capture.lifting`) and are refined: once a
-part has turned a few degrees over the last frames, tracks seen throughout are re-triangulated
-from their pixels and the part's poses (alternating with PnP: block-coordinate bundle
-adjustment). Frames: world metres (+Y up), camera OpenCV; tracks and anchors as in
-:mod:`capture.tracking`.
+Monocular, the anchors start on a shape prior (:mod:`capture.lifting`, the relief guess) and
+become the part's *structure* (:mod:`capture.sfm`): each frame's PnP pose and tracks are offered
+to the part's keyframes; once per frame, one part with a new keyframe gets a bundle adjustment
+over its keyframes, which moves the anchors onto the triangulated points, refines the newest
+pose and drops tracks that do not fit. Once the keyframes span ``confident_deg`` of rotation
+(and again after each further ``rebox_deg``), the part's box is re-made from its structure (the
+box whose faces fit the points, :func:`models.geometry.surface_box`) and the part frame moves
+onto it (:attr:`PartFitter.rebased`; the caller resets the part's window). Until then the
+part's poses rest on the relief guess: :attr:`PartFitter.low_confidence`, quality capped at
+``low_quality``. A part with too few tracks for PnP (or whose PnP fails) but a visible mask
+is *followed*: its box keeps its orientation and moves with the mask's centroid at its depth
+(low confidence) -- a visible part stays tracked. Frames: world metres (+Y up), camera OpenCV;
+tracks and anchors as in :mod:`capture.tracking`.
 """
 
 from __future__ import annotations
@@ -33,7 +41,9 @@ import cv2
 import numpy as np
 
 from capture.boxes import BoxConfig, Measurement, PartBox, surface_points
-from capture.lifting import backproject, base_pixel, ray_ground_depth, sample_depth
+from capture.lifting import backproject, base_pixel, pixels_to_rays, ray_ground_depth, sample_depth
+from capture.sfm import PartStructure, SfmConfig
+from capture.silhouette import SilhouetteConfig, outline_points, refine_silhouette
 from capture.tracking import LKTracker
 from capture.types import CameraIntrinsics
 from models.geometry import (
@@ -42,6 +52,7 @@ from models.geometry import (
     invert_transform,
     make_transform,
     project_points,
+    surface_box,
     transform_points,
 )
 
@@ -61,10 +72,27 @@ class FitConfig:
     outline_quality: float = 0.6  # pose quality for its box outline to guide segmentation
     outline_max_area: float = 2.5  # ... and its outline at most this x the part's usual area
     assumed_distance_m: float = 1.0  # monocular: object distance when its ray misses the ground
+    sfm: SfmConfig = field(default_factory=SfmConfig)  # monocular structure from motion
+    # monocular silhouette lock (capture.silhouette); None = off. Off by default: from the
+    # true box it tracks box1 walk to 4-10 deg, but from the prompt's guessed box (up to 48
+    # deg off: a part turned away from the camera) it locks a wrong box onto the outline by
+    # moving it in depth (6 parts walk: translation 5.3 -> 16.8 cm)
+    silhouette: SilhouetteConfig | None = None
     retri_frames: int = 8  # monocular: frames of poses and pixels kept to re-triangulate anchors
     retri_min_deg: float = 3.0  # ... once the part turned this much over them (parallax)
     retri_max_px: float = 1.5  # a re-triangulated anchor must reproject this well everywhere
     retri_blend: float = 1.0  # step from the old anchor towards the triangulated one
+    use_sfm: bool = False  # monocular: bundle-adjust the anchors over the keyframes (else the
+    # per-track re-triangulation above). Off: on
+    # the synthetic eval the tracks slide 1-1.5 px within a second, and the adjusted
+    # structure (3-4 mm off on a 3 cm part) made poses worse than the silhouette lock alone
+    # (box1 walk from the true box: 11-17 deg against 4-10 deg)
+    lock_fit_px: float = 1.5  # a lock whose outline is further off than this is a guess
+    rebox_min_points: int = 10  # structure points (seen in >= 2 keyframes) to re-make a box
+    rebox_deg: float = 15.0  # re-make it again once the keyframes span this much more rotation
+    rebox_margin_px: float = 4.0  # tracks keep off the mask border: the box reaches this further
+    low_quality: float = 0.3  # quality cap of a pose resting on the relief guess or the mask
+    follow_min_px: int = 30  # mask pixels needed to follow a part without PnP
     boxes: BoxConfig = field(default_factory=BoxConfig)
 
 
@@ -83,16 +111,28 @@ class PartFitter:
         self._areas: list[deque] = []  # per part: mask areas (px) of recent measured frames
         self._init_area: list[int] = []  # per part: mask area when its box was made
         self._hist: list[deque] = []  # per part (monocular): (camera_from_part, ids, pixels)
+        self.structure: list[PartStructure] = []  # per part (monocular): keyframes, BA
+        self._boxed_span: list[float] = []  # per part: keyframe span when its box was re-made
+        self._pending: dict[int, int] = {}  # part -> frame of its newest unadjusted keyframe
+        self.frame_no = 0
+        self._mask_offset: dict[int, np.ndarray] = {}  # part -> box centre px - mask centroid
+        self._lock_ok: dict[int, bool] = {}  # part -> its last silhouette lock fitted
         self.fresh: list[bool] = []  # per part: pose measured in the last frame
         self.confident: list[bool] = []  # ... with quality >= outline_quality
+        self.low_confidence: list[bool] = []  # ... resting on the relief guess or the mask only
+        self.rebased: list[bool] = []  # part frame moved onto a box re-made this frame
 
     def add_part(self) -> None:
         self.parts.append(None)
         self._areas.append(deque(maxlen=30))
         self._init_area.append(0)
         self._hist.append(deque(maxlen=self.cfg.retri_frames))
+        self.structure.append(PartStructure(self.cfg.sfm))
+        self._boxed_span.append(0.0)
         self.fresh.append(False)
         self.confident.append(False)
+        self.low_confidence.append(False)
+        self.rebased.append(False)
 
     # ------------------------------------------------------------------ making boxes
 
@@ -137,6 +177,9 @@ class PartFitter:
         self.parts[k] = box
         self._areas[k].clear()
         self._hist[k].clear()
+        self.structure[k].reset()
+        self._boxed_span[k] = 0.0
+        self._pending.pop(k, None)
         area = int(np.count_nonzero(labels == k + 1))
         self._areas[k].append(area)
         self._init_area[k] = area
@@ -149,9 +192,34 @@ class PartFitter:
         sel = tracker.part == k
         if only_missing:
             sel &= np.isnan(tracker.anchor[:, 0])
+        if not only_missing:  # all tracks anew (prompt, resampling): their views start over
+            self.structure[k].reset()
+            self._pending.pop(k, None)
         if sel.any() and self.parts[k] is not None:
             tracker.anchor[sel] = self.parts[k].anchor(tracker.points[sel], self.intr,
                                                        self.world_from_camera, depth)
+            if depth is None and only_missing:
+                self._anchor_on_structure(k, tracker, np.flatnonzero(sel))
+
+    def _anchor_on_structure(self, k: int, tracker: LKTracker, new: np.ndarray) -> None:
+        """Monocular: a new track's relief guess from the part's triangulated points rather
+        than the box's ellipsoid: its ray at the median camera depth of the 3 triangulated
+        tracks nearest in the image (same scale as the structure, no drift to the prior)."""
+        solid = self.structure[k].solid
+        if not solid or not len(new):
+            return
+        have = np.flatnonzero((tracker.part == k) & np.isin(tracker.ids, list(solid))
+                              & np.isfinite(tracker.anchor[:, 0]))
+        if len(have) < 3:
+            return
+        cam_from_part = invert_transform(self.world_from_camera) @ self.parts[k].world_from_part
+        z = transform_points(cam_from_part, tracker.anchor[have])[:, 2]
+        d = np.linalg.norm(tracker.points[new, None].astype(np.float64)
+                           - tracker.points[None, have], axis=2)  # (N, H) px
+        near = np.argsort(d, axis=1)[:, :3]
+        depth = np.median(z[near], axis=1)
+        cam = pixels_to_rays(self.intr, tracker.points[new]) * depth[:, None]
+        tracker.anchor[new] = transform_points(invert_transform(cam_from_part), cam)
 
     def refit(self, k: int, labels: np.ndarray, depth: np.ndarray | None,
               keep_extent: bool) -> bool:
@@ -182,6 +250,8 @@ class PartFitter:
             self._init_area[k] = int(np.count_nonzero(labels == k + 1))
         old.world_from_part = make_transform(r_new @ s, c_new[:3] - r_new @ s @ (
             (old.lo + old.hi) / 2))
+        self.structure[k].reset()  # its keyframes' poses were in the old part frame
+        self._pending.pop(k, None)
         return True
 
     def shows_more(self, k: int, labels: np.ndarray) -> bool:
@@ -218,9 +288,32 @@ class PartFitter:
     def measure_all(self, tracker: LKTracker, labels: np.ndarray,
                     depth: np.ndarray | None) -> list[Measurement | None]:
         """Measure every part this frame (module docstring) and remember how it went."""
+        self.frame_no += 1
+        self.rebased = [False] * len(self.parts)
+        self.low_confidence = [False] * len(self.parts)
         meas = [None if box is None else self.measure(k, box, tracker, labels, depth)
                 for k, box in enumerate(self.parts)]
-        self.fresh = [m is not None for m in meas]
+        if depth is None:
+            for k, box in enumerate(self.parts):
+                if box is not None and meas[k] is None:
+                    meas[k] = self._follow(k, box, tracker, labels)
+            if self._pending and self.cfg.use_sfm:  # one adjustment per frame: the oldest
+                k = min(self._pending, key=self._pending.__getitem__)
+                del self._pending[k]
+                if meas[k] is not None:
+                    meas[k] = self._adjust(k, tracker, meas[k])
+            for k, m in enumerate(meas):
+                if m is None or self.parts[k] is None:
+                    continue
+                if m.n_points:
+                    self._remember_offset(k, labels)
+                locked = self.cfg.silhouette is None or self._lock_ok.get(k, False)
+                if (not (self.structure[k].confident or self._boxed_span[k] > 0)
+                        or m.n_points == 0 or not locked):
+                    self.low_confidence[k] = True
+                    m.quality = min(m.quality, self.cfg.low_quality)
+        # a followed part's pose is stale: its next PnP pose is not gated against it
+        self.fresh = [m is not None and m.n_points > 0 for m in meas]
         self.confident = [m is not None and m.quality >= self.cfg.outline_quality for m in meas]
         return meas
 
@@ -236,6 +329,7 @@ class PartFitter:
         anchors = tracker.anchor[idx]
         pix = tracker.points[idx].astype(np.float64)
         pose, q = None, 0.0
+        faces_mono = None
         bad = np.zeros(len(tracker.points), bool)
         surface = np.zeros((0, 3))
         if depth is not None:
@@ -269,6 +363,13 @@ class PartFitter:
             pose, q, inl = box.fit_pnp(anchors, pix, self.intr, self.world_from_camera)
             if pose is not None:
                 bad[idx[~inl]] = True
+        if depth is None and self.cfg.silhouette is not None:
+            locked = self._lock(k, box, labels, pose, anchors[~bad[idx]], pix[~bad[idx]])
+            self._lock_ok[k] = False
+            if locked is not None:
+                pose, faces_mono, fit_px = locked
+                self._lock_ok[k] = fit_px <= self.cfg.lock_fit_px
+                q = max(q, 0.5 if self._lock_ok[k] else 0.2)
         if pose is None:
             return None
         mid = np.append((box.lo + box.hi) / 2, 1.0)
@@ -281,9 +382,31 @@ class PartFitter:
         tracker.drop(bad)
         box.world_from_part = pose
         if depth is None:
-            self._retriangulate(k, tracker, pose)
+            self._observe(k, tracker, pose)
+            if not self.cfg.use_sfm:
+                self._retriangulate(k, tracker, pose)
         faces = box.observe_faces(surface, self.world_from_camera, pose) if len(surface) else None
+        if faces_mono is not None:  # the window keeps the median of these extents
+            faces = faces_mono
         return Measurement(pose, q, faces, len(idx))
+
+    def _lock(self, k: int, box: PartBox, labels: np.ndarray, pose: np.ndarray | None,
+              anchors: np.ndarray, pixels: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """Monocular silhouette lock of part k (:mod:`capture.silhouette`) from the PnP pose
+        (or the last pose): (world_from_part, observed faces (6,) of the refined extent,
+        median outline distance px) or None when the outline is too short."""
+        c = self.cfg.silhouette
+        outline = outline_points(labels == k + 1, c.outline_points)
+        if len(outline) < c.min_outline:
+            return None
+        cam_from_world = invert_transform(self.world_from_camera)
+        start = cam_from_world @ (pose if pose is not None else box.world_from_part)
+        cam, lo, hi, fit_px = refine_silhouette(self.intr.matrix, start, box.lo, box.hi,
+                                                outline, anchors, pixels, c,
+                                                extent=c.learn_extent)
+        faces = np.stack([lo, hi], axis=1).ravel() if c.learn_extent else None  # (-x, +x, ..)
+        return self.world_from_camera @ cam, faces, fit_px
 
     def _retriangulate(self, k: int, tracker: LKTracker, pose: np.ndarray) -> None:
         """Monocular structure refinement: the anchors of the shape prior are only a guess;
@@ -337,3 +460,116 @@ class PartFitter:
         tracker.anchor[where] += c.retri_blend * (pts[good][order] - tracker.anchor[where])
         hist.clear()
 
+    # ------------------------------------------------------------------ monocular structure
+
+    def _observe(self, k: int, tracker: LKTracker, pose: np.ndarray) -> None:
+        """Offer part k's pose (world_from_part) and tracks to its structure (module
+        docstring); a new keyframe queues an adjustment."""
+        sel = (tracker.part == k) & np.isfinite(tracker.anchor[:, 0])
+        s = self.structure[k]
+        s.remember_priors(tracker.ids[sel], tracker.anchor[sel])
+        cam_from_part = invert_transform(self.world_from_camera) @ pose
+        if s.observe(self.frame_no, cam_from_part, tracker.ids[sel],
+                     tracker.points[sel].astype(np.float64)):
+            self._pending.setdefault(k, self.frame_no)
+
+    def _adjust(self, k: int, tracker: LKTracker, meas: Measurement) -> Measurement:
+        """Bundle-adjust part k's keyframes; move its anchors onto the structure, drop tracks
+        that do not fit it, take the refined pose when the newest keyframe is this frame, and
+        re-make its box from the structure when the views have spread enough."""
+        s = self.structure[k]
+        sel = np.flatnonzero((tracker.part == k) & np.isfinite(tracker.anchor[:, 0]))
+        out = s.adjust(self.intr.matrix, tracker.ids[sel], tracker.anchor[sel])
+        if out is None:
+            return meas
+        anchors, outlier, newest = out
+        tracker.anchor[sel] = anchors
+        box = self.parts[k]
+        if s.keyframes[-1].frame == self.frame_no:
+            box.world_from_part = self.world_from_camera @ newest
+            meas = Measurement(box.world_from_part, meas.quality, meas.faces, meas.n_points)
+        counts = np.zeros(len(sel), int)
+        for kf in s.keyframes:
+            counts += np.isin(tracker.ids[sel], kf.ids)
+        solid = (counts >= 2) & ~outlier
+        span = s.span_deg()
+        if (span >= self.cfg.sfm.confident_deg and solid.sum() >= self.cfg.rebox_min_points
+                and (self._boxed_span[k] == 0.0
+                     or span >= self._boxed_span[k] + self.cfg.rebox_deg)):
+            if self._rebox(k, tracker, anchors[solid], newest):
+                self._boxed_span[k] = span
+                meas = Measurement(box.world_from_part, meas.quality, meas.faces, meas.n_points)
+        bad = np.zeros(len(tracker.points), bool)
+        bad[sel[outlier]] = True
+        if bad.any() and (~bad[sel]).sum() >= self.cfg.boxes.min_points_pnp:
+            tracker.drop(bad)
+        return meas
+
+    def _rebox(self, k: int, tracker: LKTracker, points: np.ndarray,
+               camera_from_part: np.ndarray) -> bool:
+        """Re-make part k's box from its structure points (P, 3) part frame: the box whose
+        faces fit them (:func:`models.geometry.surface_box`), reaching ``rebox_margin_px``
+        past the points (tracks keep off the mask border) and completed behind the visible
+        surface by the thickness prior; the part frame moves onto the new box (anchors,
+        keyframes and pose re-expressed). False when the points span no usable box."""
+        box = self.parts[k]
+        center, axes, half = surface_box(points)
+        depth_m = float(np.median(transform_points(camera_from_part, points)[:, 2]))
+        margin = self.cfg.rebox_margin_px * depth_m / self.intr.fx
+        half = half + margin
+        if half[1] < 0.004:
+            return False  # a line of points: no box
+        cam = transform_points(invert_transform(camera_from_part), np.zeros((1, 3)))[0]
+        fresh = PartBox._completed(center, axes, half, cam, self.cfg.boxes)
+        part_from_new = fresh.world_from_part  # the new box frame in the old part frame
+        new_from_part = invert_transform(part_from_new)
+        box.world_from_part = box.world_from_part @ part_from_new
+        box.lo, box.hi = fresh.lo, fresh.hi
+        sel = tracker.part == k
+        tracker.anchor[sel] = transform_points(new_from_part, tracker.anchor[sel])
+        self.structure[k].transform(new_from_part)
+        self.rebased[k] = True
+        return True
+
+    def _remember_offset(self, k: int, labels: np.ndarray) -> None:
+        """Remember where part k's box centre projects relative to its mask centroid."""
+        ys, xs = np.nonzero(labels == k + 1)
+        box = self.parts[k]
+        if not len(xs) or box is None:
+            return
+        cam = (invert_transform(self.world_from_camera) @ box.world_from_part
+               @ np.append((box.lo + box.hi) / 2, 1.0))[:3]
+        if cam[2] > 0.05:
+            self._mask_offset[k] = project_points(self.intr.matrix, cam) - [xs.mean(), ys.mean()]
+
+    def _follow(self, k: int, box: PartBox, tracker: LKTracker,
+                labels: np.ndarray) -> Measurement | None:
+        """Part k without a PnP pose but with a visible mask: keep its orientation and move
+        its box centre along the mask centroid's ray at its depth (low confidence); None when
+        the mask is too small or jumps further than max_step_m."""
+        mask = labels == k + 1
+        n = int(np.count_nonzero(mask))
+        usual = float(np.median(self._areas[k])) if self._areas[k] else 0.0
+        if n < self.cfg.follow_min_px or n < self.cfg.min_visible * usual:
+            return None
+        ys, xs = np.nonzero(mask)
+        cam_from_world = invert_transform(self.world_from_camera)
+        mid = np.append((box.lo + box.hi) / 2, 1.0)
+        cam_mid = (cam_from_world @ box.world_from_part @ mid)[:3]
+        if cam_mid[2] <= 0.05:
+            return None
+        # the box centre's image offset from the mask centroid is kept from its last PnP frame
+        centroid = np.array([xs.mean(), ys.mean()])
+        offset = self._mask_offset.get(k)
+        target = centroid + (offset if offset is not None
+                             else project_points(self.intr.matrix, cam_mid) - centroid)
+        ray = pixels_to_rays(self.intr, target)[0]
+        new_mid = ray * cam_mid[2]
+        step = float(np.linalg.norm(new_mid - cam_mid))
+        if step > self.cfg.max_step_m:
+            return None
+        pose = box.world_from_part.copy()
+        pose[:3, 3] += self.world_from_camera[:3, :3] @ (new_mid - cam_mid)
+        box.world_from_part = pose
+        self._areas[k].append(n)
+        return Measurement(pose, 0.5 * self.cfg.low_quality, None, 0)

@@ -110,6 +110,10 @@ class CapturePipeline:
         h, w = frame.image.shape[:2]
         if self.intrinsics is None:
             self.intrinsics = self.cfg.intrinsics or frame.intrinsics
+            if self.intrinsics is not None:  # calibrated at another resolution: scale it
+                from capture.calibration import fit_to_size
+
+                self.intrinsics = fit_to_size(self.intrinsics, w, h)
             if self.intrinsics is None:
                 self.intrinsics = CameraIntrinsics.from_fov(w, h, self.cfg.hfov_deg)
                 self.assumptions.append(
@@ -213,6 +217,8 @@ class CapturePipeline:
         lap("lift")
         events: list[CaptureEvent] = []
         meas = fitter.measure_all(self.tracker, labels, depth)
+        for k in np.flatnonzero(fitter.rebased):  # monocular: a box re-made from its structure
+            self.window.set_part(int(k), self.names[k], fitter.parts[k].lo, fitter.parts[k].hi)
         lap("boxes")
         for k, box in enumerate(fitter.parts):
             if box is None or meas[k] is None:

@@ -69,6 +69,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="folder for recordings (default ./recordings)")
     p.add_argument("--bvh", default=None, help="write the skeleton stream to this BVH at exit")
     add_graph_arguments(p)
+    from capture.calibration import add_intrinsics_argument
+
+    add_intrinsics_argument(p)
 
 
 def generator_status(model_dir: str | None) -> str | None:
@@ -125,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     from rt.config import ConfigError
     from rt.control import CommandError, clicks_to_messages
     from rt.messages import MessageError, TextPrompt
-    from rt.sources import SourceConfigError, known_camera
+    from rt.sources import SourceConfigError, intrinsics_camera, known_camera
     from rt.transport import TransportError
 
     src = source_params(args)
@@ -134,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         initial = clicks_to_messages(args.clicks, 0) if args.clicks else []
         if args.text:
             initial.append(TextPrompt(control_id=0, text=args.text))
-        camera = known_camera(src)
+        camera = intrinsics_camera(args.intrinsics, known_camera(src))
     except (PromptError, CommandError, SourceConfigError, MessageError) as e:
         print(f"dancingbox live: {e}", file=sys.stderr)
         return 2

@@ -18,6 +18,7 @@ Camera maps: ``{"fx", "fy", "cx", "cy", "width", "height", "dist": [...],
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -117,6 +118,25 @@ def camera_from_dict(d: dict[str, Any] | None):  # noqa: ANN201 - (CameraIntrins
     except (KeyError, TypeError, ValueError) as e:
         raise SourceConfigError(f"camera parameters: {type(e).__name__}: {e}") from None
     return intr, wfc
+
+
+def intrinsics_camera(path: str | None, camera: dict[str, Any] | None
+                      ) -> dict[str, Any] | None:
+    """``--intrinsics FILE`` (live, process): the file's camera (intrinsics, and its ground
+    when it has one) in place of ``camera``; without a file and without a known camera, print
+    the default field of view that the pipeline will assume. SourceConfigError for a file
+    that cannot be used."""
+    from capture.calibration import CalibrationError, default_fov_note, read_camera_file
+
+    if path:
+        try:
+            intr, wfc = read_camera_file(path)
+        except CalibrationError as e:
+            raise SourceConfigError(str(e)) from None
+        return camera_to_dict(intr, wfc)
+    if camera is None:
+        print(default_fov_note(), file=sys.stderr)
+    return camera
 
 
 def known_camera(params: dict[str, Any]) -> dict[str, Any] | None:

@@ -173,3 +173,30 @@ def test_real_photos_match_the_opencv_reference(tmp_path: Path) -> None:
     assert res["n_views"] == 13
     for k in ("fx", "fy", "cx", "cy"):
         assert abs(res["reference"][f"{k}_err_pct"]) < 0.5, (k, res["reference"])
+
+
+def test_camera_file_from_calibrate_json_and_scaling(tmp_path) -> None:  # noqa: ANN001
+    import json
+
+    import pytest
+
+    from capture.calibration import CalibrationError, fit_to_size, read_camera_file
+
+    wfc = np.eye(4)
+    wfc[1, 3] = 0.5
+    p = tmp_path / "cam.json"
+    p.write_text(json.dumps({"fx": 800.0, "fy": 800.0, "cx": 640.0, "cy": 360.0,
+                             "width": 1280, "height": 720, "dist": [0.1, 0.0, 0.0, 0.0, 0.0],
+                             "ground": {"world_from_camera": wfc.tolist()}}))
+    intr, ground = read_camera_file(p)
+    assert intr.fx == 800.0 and intr.dist[0] == 0.1
+    assert ground is not None and ground[1, 3] == 0.5
+    half = fit_to_size(intr, 640, 360)
+    assert (half.fx, half.cx, half.cy, half.width) == (400.0, 320.0, 180.0, 640)
+    assert fit_to_size(intr, 1280, 720) is intr
+    bad = tmp_path / "bad.json"
+    bad.write_text("{\"fx\": 1}")
+    with pytest.raises(CalibrationError, match="bad.json"):
+        read_camera_file(bad)
+    with pytest.raises(CalibrationError, match="no such file"):
+        read_camera_file(tmp_path / "missing.json")
