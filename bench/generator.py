@@ -22,7 +22,7 @@ STUDENT_STEPS = (1, 2, 4, 8, 20)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", default="data_cache/mocap20",
+    p.add_argument("--data", default="data_cache/mocap20m",
                    help="dataset with a val split (for the quality figures)")
     p.add_argument("--teacher", default="models/weights/teacher",
                    help="folder with teacher.pt/.json and normalizer.npz")
@@ -75,10 +75,10 @@ def _backend_fns(folder: Path, threads: int, kind: str) -> dict:
         export_model(model, onnx_path)
     else:
         from distill.consistency import boundary
-        from models.denoiser import BoxMotionModel, DenoiserConfig
+        from models.denoiser import build_model
 
         meta = json.loads((folder / "student.json").read_text())
-        inner = BoxMotionModel(DenoiserConfig.from_dict(meta["denoiser"]), meta["d_box"]).eval()
+        inner = build_model(meta).eval()
         inner.load_state_dict(torch.load(folder / "student.pt", map_location="cpu",
                                          weights_only=True))
         c = meta["consistency"]

@@ -10,7 +10,13 @@ Val clips are streamed box frame by box frame (puppet grouping, 6 boxes, human s
 * **seams**: mean joint jerk (m/s^3) over 4-frame stencils that span a window seam (frames
   published by different windows) against stencils inside one window's new frames (exist from
   hop 4), and against the inside of whole 40-frame windows sampled in one go (no streaming);
-* **quality**: coverage and MPJPE of the streamed motion against the source clip.
+* **quality**: coverage and MPJPE of the streamed motion against the source clip;
+* **root drift**: the streamed root's ground-plane distance from the source root, averaged over
+  the first and the last second of each clip (``root_err_start_m``, ``root_err_end_m``) and their
+  difference (``root_drift_m``, > 0 when the root wanders off over the clip).
+
+Without ``--hops`` / ``--histories`` the model folder's runtime settings are measured (what the
+live runtime runs); mirrored copies of val clips are skipped.
 
 Shapes: clip positions (T, 22, 3) metres; boxes (T, K, 8, 3). Writes JSON rows and a PNG.
 """
@@ -29,15 +35,16 @@ FPS = 20.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", default="data_cache/mocap20", help="dataset with a val split")
+    p.add_argument("--data", default="data_cache/mocap20m", help="dataset with a val split")
     p.add_argument("--model", default="models/weights/generator",
                    help="generator folder (generator.onnx, generator.json, normalizer.npz)")
     p.add_argument("--clips", type=int, default=6, help="val clips to stream")
     p.add_argument("--frames", type=int, default=160, help="frames streamed per clip (8 s)")
-    p.add_argument("--hops", type=int, nargs="+", default=[1, 2, 4, 8],
-                   help="hop sizes (new frames per window) to measure")
-    p.add_argument("--histories", type=int, nargs="+", default=[12, 24, 36],
-                   help="history lengths (published frames of context) to measure")
+    p.add_argument("--hops", type=int, nargs="+", default=None,
+                   help="hop sizes (new frames per window) to measure (default: the runtime's)")
+    p.add_argument("--histories", type=int, nargs="+", default=None,
+                   help="history lengths (published frames of context) to measure (default: "
+                        "the runtime's)")
     p.add_argument("--steps", type=int, default=None,
                    help="sampler steps (default: the model folder's streaming setting)")
     p.add_argument("--no-guidance", action="store_true", help="turn box-joint guidance off")
@@ -70,7 +77,7 @@ def load_clips(data: str | Path, n: int, frames: int) -> list[np.ndarray]:
     out = []
     for i in range(len(ds.clips)):
         root = ds.root_translation(i)
-        if len(root) < frames:
+        if len(root) < frames or ds.clips[i].get("mirrored"):
             continue
         r = root[:frames] - np.array([root[0, 0], 0.0, root[0, 2]])
         out.append(CANONICAL.fk(ds.rotations(i)[:frames], r)[0])
@@ -95,6 +102,13 @@ def stream_clip(gen, corners: np.ndarray, valid: np.ndarray  # noqa: ANN001 - a 
             positions.append(o.positions)
             latency.append(compute + (len(outs) - 1 - j) * 1000 / FPS)
     return np.stack(positions), latency
+
+
+def root_drift(pos: np.ndarray, gt: np.ndarray, span: int = int(FPS)) -> tuple[float, float]:
+    """Ground-plane root error (m) averaged over the first and the last ``span`` frames.
+    pos, gt (T, 22, 3); joint 0 is the root."""
+    err = np.linalg.norm(pos[:, 0, [0, 2]] - gt[: len(pos), 0, [0, 2]], axis=-1)  # (T,)
+    return float(err[:span].mean()), float(err[-span:].mean())
 
 
 def whole_window_jerk(gen, boxes: list[np.ndarray], window: int = 40) -> float:  # noqa: ANN001
@@ -123,18 +137,21 @@ def run(args: argparse.Namespace) -> int:
     valid = [np.ones(b.shape[:2], bool) for b in boxes]
     base = StreamingGenerator.load(args.model, threads=args.threads)
     steps = args.steps or base.cfg.steps
+    histories = args.histories or [base.cfg.history]
+    hops = args.hops or [base.cfg.hop]
     rows = []
     print(f"{len(clips)} val clips x {args.frames} frames, {base.cfg.sampler} {steps} steps, "
           f"guidance {'off' if args.no_guidance else 'on'}")
     ref = None
-    for history in args.histories:
-        for hop in args.hops:
+    for history in histories:
+        for hop in hops:
             cfg = {"history": history, "hop": hop, "steps": steps,
                    "guidance": not args.no_guidance}
             gen = StreamingGenerator(base.den, base.norm, dataclasses.replace(base.cfg, **cfg))
             if ref is None:
                 ref = whole_window_jerk(gen, boxes)
             lat, seams, withins, cov, err, jit, jit_gt = [], [], [], [], [], [], []
+            r_start, r_end = [], []
             for p_gt, c, v in zip(clips, boxes, valid, strict=True):
                 pos, ms = stream_clip(gen, c, v)
                 lat += ms
@@ -145,6 +162,9 @@ def run(args: argparse.Namespace) -> int:
                 err.append(mpjpe(pos, p_gt[: len(pos)]))
                 jit.append(jitter(pos))
                 jit_gt.append(jitter(p_gt))
+                a, b = root_drift(pos, p_gt)
+                r_start.append(a)
+                r_end.append(b)
             row = {**cfg, "latency_ms": {"p50": float(np.percentile(lat, 50)),
                                          "p95": float(np.percentile(lat, 95)),
                                          "p99": float(np.percentile(lat, 99)),
@@ -153,18 +173,27 @@ def run(args: argparse.Namespace) -> int:
                    "within_jerk": float(np.nanmean(withins)) if hop >= 4 else None,
                    "whole_window_jerk": ref, "jitter": float(np.mean(jit)),
                    "jitter_gt": float(np.mean(jit_gt)), "coverage": float(np.mean(cov)),
-                   "mpjpe_m": float(np.mean(err))}
+                   "mpjpe_m": float(np.mean(err)),
+                   "root_err_start_m": float(np.mean(r_start)),
+                   "root_err_end_m": float(np.mean(r_end)),
+                   "root_drift_m": float(np.mean(r_end) - np.mean(r_start))}
             rows.append(row)
             w = row["within_jerk"]
             print(f"history {history:3d} hop {hop:2d}: latency p50 {row['latency_ms']['p50']:6.1f}"
                   f" p95 {row['latency_ms']['p95']:6.1f} ms | jerk seam {row['seam_jerk']:7.0f}"
                   f" within {'   n/a' if w is None else f'{w:6.0f}'} whole-window {ref:6.0f}"
                   f" gt {row['jitter_gt']:4.0f} | coverage {100 * row['coverage']:5.1f} % "
-                  f"mpjpe {100 * row['mpjpe_m']:5.1f} cm", flush=True)
+                  f"mpjpe {100 * row['mpjpe_m']:5.1f} cm | root err first/last s "
+                  f"{100 * row['root_err_start_m']:.1f}/{100 * row['root_err_end_m']:.1f} cm",
+                  flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
-        _plot(rows, str(Path(args.json).with_suffix(".png")))
-        print(f"wrote {args.json} and its PNG")
+        try:
+            _plot(rows, str(Path(args.json).with_suffix(".png")))
+            print(f"wrote {args.json} and its PNG")
+        except ImportError:
+            print(f"wrote {args.json}; no PNG: matplotlib is not installed "
+                  "(pip install matplotlib, or the train extra)")
     return 0
 
 

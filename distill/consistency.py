@@ -29,9 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
+from distill.train_config import DEFAULTS as TRAIN_DEFAULTS
+
 DEFAULTS = dict(
+    windows=TRAIN_DEFAULTS["windows"],
     skip=20,  # DDIM skip: 50 solver points on the 1000-step schedule (LCM uses k = 20)
-    guidance_scale=1.5,  # CFG scale baked into the student (chosen on the teacher's eval)
+    guidance_scale=1.0,  # CFG scale baked into the student: 1.5 made sharper but less accurate
+    # students (session 2: 22.7 against 12.1 cm MPJPE at w = 1.0), so none by default
     ema=0.95,  # target EMA rate (LCM: 0.95)
     lr=5e-5,  # LCM fine-tunes with a small rate; the student starts from the teacher
     batch=32,  # the teacher needs two passes per item: keeps a CPU step near a second
@@ -48,7 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--minutes", type=float, default=90.0, help="time budget")
     p.add_argument("--steps", type=int, default=0, help="stop after this many steps (0: none)")
     p.add_argument("--batch", type=int, default=DEFAULTS["batch"], help="windows per step")
-    p.add_argument("--window", type=int, default=40, help="frames per window")
+    p.add_argument("--window", type=int, default=0,
+                   help="frames per window (0: alternate the teacher's training lengths)")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: all cores)")
     p.add_argument("--guidance-scale", type=float, default=DEFAULTS["guidance_scale"],
                    help="classifier-free guidance scale baked into the student")
     p.add_argument("--seed", type=int, default=0, help="seed")
@@ -80,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from distill.export import load_teacher
-    from distill.train import log
+    from distill.train_config import log
     from distill.trainer import box_synthesizer, load_clips, load_weights, plain
     from distill.windows import WindowSampler
     from models.diffusion import ALPHA_BAR, NUM_STEPS
@@ -88,13 +94,21 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     teacher = load_teacher(args.teacher)
     teacher.requires_grad_(False)
     norm = Normalizer.load(Path(args.teacher) / "normalizer.npz")
-    clips, _ = load_clips(args.data, "train")
-    sampler = WindowSampler(clips, norm, args.window, text_drop=0.1, box_fn=box_synthesizer(0.1))
+    clips, metas = load_clips(args.data, "train")
+    meta_t = json.loads((Path(args.teacher) / "teacher.json").read_text())
+    held = set(meta_t.get("trained", {}).get("exclude_source", []))
+    if held:  # what the teacher never saw, the student does not see either
+        clips = [c for c, m in zip(clips, metas, strict=True) if m.get("source") not in held]
+        log(f"[distill] without sources {sorted(held)} (as the teacher): {len(clips)} clips")
+    sampler = WindowSampler(clips, norm, args.window or max(DEFAULTS["windows"]), text_drop=0.1,
+                            box_fn=box_synthesizer(0.1))
     student = copy.deepcopy(teacher).train()
     student.requires_grad_(True)
     target = copy.deepcopy(teacher).eval()
@@ -130,8 +144,10 @@ def run(args: argparse.Namespace) -> int:
         elapsed = time.time() - start
         if elapsed >= args.minutes * 60 or (args.steps and step >= args.steps):
             break
+        # the teacher's training lengths, alternated (16: the streaming window, 40: offline)
+        window = None if args.window else DEFAULTS["windows"][step % len(DEFAULTS["windows"])]
         b = {kk: torch.from_numpy(np.ascontiguousarray(v))
-             for kk, v in sampler.batch(rng, args.batch).items()}
+             for kk, v in sampler.batch(rng, args.batch, window).items()}
         bsz = b["x0"].shape[0]
         n = torch.randint(0, NUM_STEPS // k - 1, (bsz,))
         # solver grid anchored at the sampler's first step: t_{n+k} in 999, 979, ..., 39 and
@@ -144,10 +160,13 @@ def run(args: argparse.Namespace) -> int:
         cond = (b["history"], b["hist_mask"], b["text"], b["text_keep"])
         with torch.no_grad():  # teacher DDIM step t_{n+k} -> t_n with CFG
             x0_c = teacher(x_nk, t_nk, *cond, b["corners"], b["valid"])
-            x0_u = teacher(x_nk, t_nk, b["history"], b["hist_mask"], b["text"],
-                           torch.zeros_like(b["text_keep"]), b["corners"],
-                           torch.zeros_like(b["valid"]))
-            x0_g = x0_u + w * (x0_c - x0_u)
+            if w != 1.0:  # at w = 1 the guided prediction is the conditional one
+                x0_u = teacher(x_nk, t_nk, b["history"], b["hist_mask"], b["text"],
+                               torch.zeros_like(b["text_keep"]), b["corners"],
+                               torch.zeros_like(b["valid"]))
+                x0_g = x0_u + w * (x0_c - x0_u)
+            else:
+                x0_g = x0_c
             eps = (x_nk - a_nk.sqrt() * x0_g) / (1 - a_nk).sqrt()
             a_n = ab[t_n][:, None, None]
             x_n = a_n.sqrt() * x0_g + (1 - a_n).sqrt() * eps

@@ -8,6 +8,20 @@ baseline with no generative prior places the rest pose at the boxes' centroid. F
 (:mod:`models.metrics`): box coverage, centre-to-nearest-joint distance, MPJPE against the source
 motion, foot skating (and the ground truth's), jitter (and the ground truth's).
 
+By default (no ``--steps`` / ``--sampler``) the generator is evaluated exactly as the live runtime
+runs it: the sampler, steps and guidance of its ``generator.json`` (``streaming`` block), rows
+named ``generator``. With ``--steps``/``--sampler`` the rows are named ``teacher`` and come with
+and without guidance. Two reference rows per box count: ``baseline`` (no generative prior: the
+rest pose at the boxes' centroid) and ``retrieval`` (:mod:`distill.retrieval`: the nearest
+training window by proxy-box features, boxes matched as a set, placed at the boxes).
+
+Every method sees each window in the frame of :func:`models.motion_repr.box_anchor_xz` (the
+runtime's), and its output is placed back in the ground truth's frame. Mirrored copies of val
+clips are skipped (they are near-duplicates of their originals). ``--holdout SOURCE`` evaluates
+on every clip of one source instead (train and val splits) and keeps that source out of the
+retrieval database: use it with a model trained with ``dancingbox train --exclude-source
+SOURCE`` to measure generalisation to motion unlike the training set.
+
 Backends: ``--model DIR`` with ``teacher.pt`` (torch) or ``generator.onnx`` (onnxruntime).
 ``--steps`` sets the sampler steps (DDIM for the teacher; 1000 visits every step).
 """
@@ -26,7 +40,13 @@ import numpy as np
 from models.diffusion import sample_consistency, sample_ddim
 from models.guidance import GuidanceConfig, guide_motion
 from models.metrics import motion_metrics
-from models.motion_repr import MOTION_DIM, Normalizer, features_to_motion, motion_to_features
+from models.motion_repr import (
+    MOTION_DIM,
+    Normalizer,
+    box_anchor_xz,
+    features_to_motion,
+    motion_to_features,
+)
 from models.skeleton import CANONICAL, REST_PELVIS_HEIGHT
 
 BOX_SETS = {1: "whole", 2: "upper_lower", 4: "banana", 6: "puppet"}
@@ -38,16 +58,23 @@ Denoiser = Callable[..., np.ndarray]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", default="data_cache/mocap20",
-                   help="dataset folder from `dancingbox data build` (its val split is used)")
+    p.add_argument("--data", default="data_cache/mocap20m",
+                   help="dataset folder from `dancingbox data build` (its val split is used; "
+                        "its train split feeds the retrieval baseline)")
     p.add_argument("--model", default=None,
                    help="folder with teacher.pt (torch) or generator.onnx (onnxruntime); "
                         "default: the committed generator")
     p.add_argument("--backend", choices=["auto", "torch", "onnx"], default="auto",
                    help="which file of --model to run")
-    p.add_argument("--steps", type=int, default=50, help="sampler steps per window")
-    p.add_argument("--sampler", choices=["ddim", "consistency"], default="ddim",
-                   help="sampling loop (consistency for distilled students)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="sampler steps per window (default: the runtime's, from generator.json)")
+    p.add_argument("--sampler", choices=["ddim", "consistency"], default=None,
+                   help="sampling loop (default: the runtime's; consistency for students)")
+    p.add_argument("--holdout", default=None, metavar="SOURCE",
+                   help="evaluate on every clip of this manifest source (for a model trained "
+                        "with --exclude-source SOURCE); retrieval's database leaves it out")
+    p.add_argument("--no-retrieval", action="store_true",
+                   help="skip the retrieval baseline (it indexes the train split first)")
     p.add_argument("--boxes", type=int, nargs="+", default=[1, 2, 4, 6],
                    choices=sorted(BOX_SETS), help="box counts to evaluate")
     p.add_argument("--window", type=int, default=40, help="frames per window (20 fps)")
@@ -70,15 +97,24 @@ class EvalWindows:
     names: list[str]
 
 
-def load_windows(data: str | Path, window: int, per_clip: int, max_windows: int) -> EvalWindows:
+def load_windows(data: str | Path, window: int, per_clip: int, max_windows: int,
+                 holdout: str | None = None) -> EvalWindows:
+    """The first ``per_clip`` windows of each non-mirrored val clip (or, with ``holdout``, of
+    each clip of that source in either split), up to ``max_windows``."""
     from distill.dataset import load_dataset
     from models.skeleton import foot_contacts
     from models.text_encoder import TextEncoder
 
-    ds = load_dataset(data, "val")
     enc = TextEncoder.load()
     feats, poss, texts, names = [], [], [], []
-    for i, meta in enumerate(ds.clips):
+    items = []
+    for split in (("train", "val") if holdout else ("val",)):
+        ds = load_dataset(data, split)
+        items += [(ds, i, m) for i, m in enumerate(ds.clips) if not m.get("mirrored")
+                  and (holdout is None or m.get("source") == holdout)]
+    if holdout and not items:
+        raise ValueError(f"{data}: no clip of source {holdout!r}")
+    for ds, i, meta in items:
         root, rot = ds.root_translation(i), ds.rotations(i)
         for w in range(per_clip):
             s = w * window
@@ -93,7 +129,8 @@ def load_windows(data: str | Path, window: int, per_clip: int, max_windows: int)
             texts.append(enc.encode([meta.get("text", "")])[0])
             names.append(f"{meta['name']}@{s}")
     if not feats:
-        raise ValueError(f"{data}: no val clip is {window} frames long")
+        raise ValueError(f"{data}: no {'clip of ' + holdout if holdout else 'val clip'} is "
+                         f"{window} frames long")
     return EvalWindows(np.stack(feats), np.stack(poss), np.stack(texts), names)
 
 
@@ -121,8 +158,15 @@ def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.nda
              text: np.ndarray, steps: int, sampler: str, guidance: bool,
              rng: np.random.Generator) -> np.ndarray:
     """Sample windows from noise. corners (N, T, K, 8, 3), valid (N, T, K), text (N, 384) ->
-    positions (N, T, 22, 3)."""
+    positions (N, T, 22, 3), in the frame of the corners. Each window is sampled in its boxes'
+    window frame (:func:`models.motion_repr.box_anchor_xz`), as the runtime does."""
     n, t = corners.shape[:2]
+    shift = np.zeros((n, 3), np.float32)
+    for i in range(n):
+        a = box_anchor_xz(corners[i], valid[i])
+        if a is not None:
+            shift[i] = (a[0], 0.0, a[1])
+    corners = (corners - shift[:, None, None, None] * valid[..., None, None]).astype(np.float32)
     hist = np.zeros((n, t, MOTION_DIM), np.float32)
     mask = np.zeros((n, t), np.float32)
     keep = (np.linalg.norm(text, axis=1) > 0).astype(np.float32)
@@ -149,7 +193,7 @@ def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.nda
     loop = sample_consistency if sampler == "consistency" else sample_ddim
     z = loop(denoise, (n, t, MOTION_DIM), steps, rng, guide if guidance else None)
     root, rot, _ = features_to_motion(norm.denormalize(z))
-    return CANONICAL.fk(rot, root)[0]
+    return CANONICAL.fk(rot, root)[0] + shift[:, None, None]
 
 
 def baseline(corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -165,8 +209,10 @@ def baseline(corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, boxes: list[int],
              steps: int, sampler: str, seed: int, method: str = "teacher",
+             guidance: tuple[bool, ...] = (False, True), retrieval=None,  # noqa: ANN001
              ) -> tuple[list[dict], dict]:
-    """Rows of figures (one per method, box count, guidance) and the generated positions."""
+    """Rows of figures (one per method, box count, guidance) and the generated positions.
+    ``retrieval``: a :class:`distill.retrieval.RetrievalBaseline` for the retrieval rows."""
     from distill.proxy_boxes import fit_boxes
 
     rows, generated = [], {}
@@ -176,8 +222,12 @@ def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, bo
         runs: list[tuple[str, bool, np.ndarray, float]] = []
         t0 = time.perf_counter()
         runs.append(("baseline", False, baseline(corners, valid), time.perf_counter() - t0))
+        if retrieval is not None:
+            t0 = time.perf_counter()
+            pos = np.stack([retrieval.query(c, v) for c, v in zip(corners, valid, strict=True)])
+            runs.append(("retrieval", False, pos, time.perf_counter() - t0))
         if den is not None and norm is not None:
-            for g in (False, True):
+            for g in guidance:
                 t0 = time.perf_counter()
                 pos = generate(den, norm, corners, valid, win.text, steps, sampler, g,
                                np.random.default_rng(seed))
@@ -185,8 +235,10 @@ def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, bo
         for name, g, pos, secs in runs:
             per = [motion_metrics(pos[i], win.positions[i], corners[i], valid[i])
                    for i in range(len(pos))]
-            row = {"method": name, "boxes": k, "guidance": g, "steps": steps if name != "baseline"
-                   else 0, **{key: float(np.nanmean([m[key] for m in per])) for key in KEYS},
+            row = {"method": name, "boxes": k, "guidance": g,
+                   "sampler": sampler if name == method else "-",
+                   "steps": steps if name == method else 0,
+                   **{key: float(np.nanmean([m[key] for m in per])) for key in KEYS},
                    "ms_per_window": 1000 * secs / len(pos)}
             rows.append(row)
             generated[(name, k, g)] = (pos, corners, valid)
@@ -194,11 +246,12 @@ def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, bo
 
 
 def print_table(rows: list[dict]) -> None:
-    head = ("method", "boxes", "guid", "steps", "cover%", "ctr_cm", "mpjpe_cm", "skate",
+    head = ("method", "boxes", "guid", "sampler", "steps", "cover%", "ctr_cm", "mpjpe_cm", "skate",
             "skate_gt", "jitter", "jit_gt", "ms/win")
     print(" ".join(f"{h:>9}" for h in head))
     for r in rows:
-        vals = (r["method"], r["boxes"], "yes" if r["guidance"] else "no", r["steps"],
+        vals = (r["method"], r["boxes"], "yes" if r["guidance"] else "no",
+                r.get("sampler", "-"), r["steps"],
                 f"{100 * r['coverage']:.1f}", f"{100 * r['center_dist_m']:.1f}",
                 f"{100 * r['mpjpe_m']:.1f}", f"{r['foot_skate']:.3f}",
                 f"{r['foot_skate_gt']:.3f}", f"{r['jitter']:.1f}", f"{r['jitter_gt']:.1f}",
@@ -206,36 +259,71 @@ def print_table(rows: list[dict]) -> None:
         print(" ".join(f"{v:>9}" for v in vals))
 
 
-def resolve_model(model: str | None, backend: str) -> tuple[Denoiser, Normalizer, str]:
+def resolve_model(model: str | None, backend: str) -> tuple[Denoiser, Normalizer, str, Path]:
     from models.inference import WEIGHTS_DIR
 
     d = Path(model) if model else WEIGHTS_DIR / "generator"
-    use_torch = backend == "torch" or (backend == "auto" and (d / "teacher.pt").exists())
+    use_torch = backend == "torch" or (backend == "auto" and (
+        (d / "teacher.pt").exists() or (d / "ckpt_direct.pt").exists()))
     if use_torch:
-        return torch_denoiser(d), Normalizer.load(d / "normalizer.npz"), "torch"
+        return torch_denoiser(d), Normalizer.load(d / "normalizer.npz"), "torch", d
     if not (d / "generator.onnx").exists():
         raise FileNotFoundError(f"{d}: neither teacher.pt nor generator.onnx")
-    return onnx_denoiser(d / "generator.onnx"), Normalizer.load(d / "normalizer.npz"), "onnx"
+    return onnx_denoiser(d / "generator.onnx"), Normalizer.load(d / "normalizer.npz"), "onnx", d
+
+
+def runtime_settings(model_dir: Path) -> tuple[str, int, bool]:
+    """(sampler, steps, guidance) the live runtime uses with this model folder: its
+    ``generator.json`` streaming block over :class:`models.inference.StreamingConfig`'s
+    defaults (what ``StreamingGenerator.load`` does)."""
+    from models.inference import StreamingConfig
+
+    meta_path = model_dir / "generator.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    cfg = StreamingConfig(**meta.get("streaming", {}))
+    return cfg.sampler, cfg.steps, cfg.guidance
+
+
+def retrieval_database(data: str | Path, window: int, holdout: str | None):  # noqa: ANN201
+    """A :class:`distill.retrieval.RetrievalBaseline` over the train split (less ``holdout``)."""
+    from distill.dataset import load_dataset
+    from distill.retrieval import RetrievalBaseline
+
+    ds = load_dataset(data, "train")
+    pos = [ds.positions(i) for i, m in enumerate(ds.clips) if m.get("source") != holdout]
+    return RetrievalBaseline(pos, window=window)
 
 
 def run(args: argparse.Namespace) -> int:
     t0 = time.time()
-    win = load_windows(args.data, args.window, args.windows_per_clip, args.max_windows)
-    den, norm, backend = resolve_model(args.model, args.backend)
-    print(f"eval: {len(win.names)} val windows of {args.window} frames, backend {backend}, "
-          f"{args.sampler} {args.steps} steps")
-    rows, generated = evaluate(den, norm, win, args.boxes, args.steps, args.sampler, args.seed)
+    win = load_windows(args.data, args.window, args.windows_per_clip, args.max_windows,
+                       args.holdout)
+    den, norm, backend, model_dir = resolve_model(args.model, args.backend)
+    runtime = args.steps is None and args.sampler is None
+    if runtime:
+        sampler, steps, g = runtime_settings(model_dir)
+        method, guidance = "generator", (g,)
+    else:
+        sampler, steps = args.sampler or "ddim", args.steps or 50
+        method, guidance = "teacher", (False, True)
+    retr = None if args.no_retrieval else retrieval_database(args.data, args.window,
+                                                             args.holdout)
+    where = f"clips of {args.holdout}" if args.holdout else "val windows"
+    print(f"eval: {len(win.names)} {where} of {args.window} frames, backend {backend}, "
+          f"{sampler} {steps} steps{' (the runtime settings)' if runtime else ''}")
+    rows, generated = evaluate(den, norm, win, args.boxes, steps, sampler, args.seed, method,
+                               guidance, retr)
     print_table(rows)
     print(f"eval took {time.time() - t0:.0f} s")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
     if args.render:
-        render(args.render, win, generated, args.boxes)
+        render(args.render, win, generated, args.boxes, method, guidance[-1])
     return 0
 
 
 def render(prefix: str, win: EvalWindows, generated: dict, boxes: list[int],
-           clips: int = 3) -> None:
+           method: str = "teacher", guided: bool = True, clips: int = 3) -> None:
     """Side-by-side PNGs: per clip, rows of (boxes + generated skeleton) per box count, and the
     ground truth, at 6 evenly spaced frames."""
     import cv2
@@ -246,11 +334,12 @@ def render(prefix: str, win: EvalWindows, generated: dict, boxes: list[int],
         rows = []
         frames = np.linspace(0, win.positions.shape[1] - 1, 6).round().astype(int)
         for k in boxes:
-            pos, corners, valid = generated[("teacher", k, True)]
+            pos, corners, valid = generated[(method, k, guided)]
+            tag = " + guidance" if guided else ""
             rows.append(np.concatenate([draw_panel(pos[i, f], corners[i, f], valid[i, f],
-                                                   label=f"{k} boxes + guidance, f{f}")
+                                                   label=f"{k} boxes{tag}, f{f}")
                                         for f in frames], axis=1))
-        pos, corners, valid = generated[("teacher", boxes[-1], True)]
+        pos, corners, valid = generated[(method, boxes[-1], guided)]
         rows.append(np.concatenate([draw_panel(win.positions[i, f], corners[i, f], valid[i, f],
                                                label=f"ground truth, f{f}") for f in frames],
                                    axis=1))

@@ -15,13 +15,13 @@ from pathlib import Path
 
 import torch
 
-from models.denoiser import BoxMotionModel, DenoiserConfig
+from models.denoiser import build_model
 
 INPUT_NAMES = ["x_t", "t", "history", "hist_mask", "text", "text_keep", "corners", "valid"]
 
 
 class _Wrapper(torch.nn.Module):
-    def __init__(self, model: BoxMotionModel) -> None:
+    def __init__(self, model: torch.nn.Module) -> None:
         super().__init__()
         self.model = model
 
@@ -37,7 +37,7 @@ def example_inputs(b: int = 1, t: int = 12, k: int = 8, d: int = 139) -> tuple[t
             torch.ones(b, t, k, dtype=torch.bool))
 
 
-def export_model(model: BoxMotionModel, path: str | Path) -> None:
+def export_model(model: torch.nn.Module, path: str | Path) -> None:
     """Write ``model`` as an ONNX graph with dynamic batch, frame and box axes."""
     model = model.eval()
     dyn = {"x_t": {0: "B", 1: "T"}, "t": {0: "B"}, "history": {0: "B", 1: "T"},
@@ -51,11 +51,20 @@ def export_model(model: BoxMotionModel, path: str | Path) -> None:
                           dynamo=False)
 
 
-def load_teacher(model_dir: str | Path) -> BoxMotionModel:
+def load_teacher(model_dir: str | Path) -> torch.nn.Module:
+    """The trained model of a run folder (``teacher.json`` says which architecture)."""
     d = Path(model_dir)
     cfg = json.loads((d / "teacher.json").read_text())
-    model = BoxMotionModel(DenoiserConfig.from_dict(cfg["denoiser"]), cfg["d_box"])
-    model.load_state_dict(torch.load(d / "teacher.pt", map_location="cpu", weights_only=True))
+    model = build_model(cfg)
+    if (d / "teacher.pt").exists():
+        state = torch.load(d / "teacher.pt", map_location="cpu", weights_only=True)
+    elif (d / "ckpt_direct.pt").exists():  # a run still training: its latest checkpoint
+        from distill.trainer import load_weights
+
+        state = load_weights(d / "ckpt_direct.pt")["model"]
+    else:
+        raise FileNotFoundError(f"{d}: no teacher.pt (or ckpt_direct.pt of a running run)")
+    model.load_state_dict(state)
     return model.eval()
 
 

@@ -22,35 +22,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import time
 from pathlib import Path
 
-# ---- defaults, with the reason for each value
-DEFAULTS = dict(
-    window=40,  # 2 s at 20 fps: the streaming sampler's window (history + new frames)
-    batch=64,  # fills 2 CPU cores without making a step slower than ~0.15 s
-    lr=2e-4,  # AdamW; MDM uses 1e-4 with batch 64 for far longer schedules
-    weight_decay=0.01,
-    w_pos=2.0,  # metres^2 are small next to standardised features; these bring them level
-    w_vel=2.0,
-    w_foot=2.0,
-    text_drop=0.25,  # classifier-free guidance over text
-    box_drop=0.1,  # classifier-free guidance over boxes (all boxes dropped)
-    snr_gamma=5.0,  # min-SNR-5 (Hang et al. 2023) upper clip; the floor of 1 keeps high-noise
-    # steps (the few-step student's first step) at full weight
-    warmup=500,  # steps of linear warm-up (capped at a tenth of --steps when that is set)
-    ckpt_minutes=5.0,  # at most 5 minutes of work lost to an interruption
-    val_every=500,  # steps between validation passes
-)
+from distill.train_config import DEFAULTS, fmt_minutes, is_main_process, log
+
+__all__ = ["DEFAULTS", "add_arguments", "fmt_minutes", "is_main_process", "log", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True,
                    help="dataset folder written by `dancingbox data build`")
     p.add_argument("--out", default="runs/teacher", help="folder for checkpoints and weights")
-    p.add_argument("--stage", choices=["prior", "control", "both"], default="both",
-                   help="which stage to train (control needs a trained prior in --out)")
+    p.add_argument("--stage", choices=["direct", "prior", "control", "both"], default="direct",
+                   help="direct: the end-to-end box-conditioned denoiser (default); prior, "
+                        "control, both: the sessions 1-2 ControlNet design (control needs a "
+                        "trained prior in --out)")
+    p.add_argument("--exclude-source", action="append", default=[], metavar="SOURCE",
+                   help="leave this manifest source out of training (repeatable), to measure "
+                        "generalisation on it with `dancingbox eval --source`")
+    p.add_argument("--fixed-window", action="store_true",
+                   help="always train on --window frames (direct: default alternates 16/40)")
     p.add_argument("--minutes", type=float, default=90.0, help="time budget per stage")
     p.add_argument("--steps", type=int, default=0, help="stop after this many steps (0: no cap)")
     p.add_argument("--batch", type=int, default=DEFAULTS["batch"], help="windows per step")
@@ -81,17 +72,3 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0
-
-
-def is_main_process() -> bool:
-    return int(os.environ.get("RANK", "0")) == 0
-
-
-def fmt_minutes(seconds: float) -> str:
-    return f"{seconds / 60:.1f} min"
-
-
-def log(msg: str) -> None:
-    if is_main_process():
-        print(time.strftime("%H:%M:%S"), msg, flush=True)
-

@@ -11,10 +11,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from distill.train import DEFAULTS, fmt_minutes, is_main_process, log
+from distill.train_config import DEFAULTS, fmt_minutes, is_main_process, log
 from distill.windows import ClipArrays, WindowSampler, clip_arrays
-from models.denoiser import BoxMotionModel, DenoiserConfig
+from models.denoiser import BoxDenoiser, BoxMotionModel, DenoiserConfig
 from models.diffusion import ALPHA_BAR, NUM_STEPS
+from models.geometry import BOX_CORNER_SIGNS
 from models.motion_repr import Normalizer, features_to_positions_torch
 from models.skeleton import FOOT_JOINTS
 
@@ -47,13 +48,13 @@ def box_synthesizer(box_drop: float):  # noqa: ANN201 - returns the sampler's bo
 
 
 def fit_normalizer(clips: list[ClipArrays], window: int, rng: np.random.Generator,
-                   windows: int = 4096) -> Normalizer:
+                   windows: int = 4096, box_fn=None) -> Normalizer:  # noqa: ANN001
     """Feature statistics of training *windows* (yawed, anchored as the model sees them), not
     of whole clips: root x/z must be scaled by their spread inside a window."""
     from models.motion_repr import MOTION_DIM
 
     ident = Normalizer(np.zeros(MOTION_DIM, np.float32), np.ones(MOTION_DIM, np.float32))
-    sampler = WindowSampler(clips, ident, window)
+    sampler = WindowSampler(clips, ident, window, box_fn=box_fn)
     feats = [sampler.batch(rng, 256)["x0"].reshape(-1, MOTION_DIM)
              for _ in range(max(1, windows // 256))]
     return Normalizer.fit(np.concatenate(feats))
@@ -78,6 +79,34 @@ def plain(value):  # noqa: ANN001, ANN201 - JSON-like data
         return [plain(v) for v in value]
     return value.item() if isinstance(value, np.generic) else value
 
+def coverage_hinge(p_pred: torch.Tensor, p_gt: torch.Tensor, corners: torch.Tensor,
+                   valid: torch.Tensor) -> torch.Tensor:
+    """Per frame, the mean over valid boxes of ``relu(d_pred - d_gt)^2``, where d is the
+    distance from the box to its nearest joint (0 when a joint is inside). Augmented boxes
+    (scaled, jolted) need not contain the ground truth: the hinge only asks the prediction to
+    cover each box as well as the ground truth does.
+
+    p_pred, p_gt (B, T, J, 3); corners (B, T, K, 8, 3) in
+    :data:`models.geometry.BOX_CORNER_SIGNS` order; valid (B, T, K) -> (B, T)."""
+    signs = torch.tensor(BOX_CORNER_SIGNS, dtype=corners.dtype, device=corners.device)  # (8, 3)
+    centre = corners.mean(dim=3)  # (B, T, K, 3)
+    # corners = c + sum_i s_i h_i a_i, so sum_corners s_i corner / 8 = h_i a_i
+    u = torch.einsum("ci,btkcd->btkid", signs, corners) / 8.0  # (B, T, K, 3 axes, 3)
+    half = u.norm(dim=-1).clamp(min=1e-4)  # (B, T, K, 3)
+    axes = u / half[..., None]
+
+    def gap(p: torch.Tensor) -> torch.Tensor:  # (B, T, J, 3) -> (B, T, K) nearest distance
+        rel = p[:, :, None] - centre[:, :, :, None]  # (B, T, K, J, 3)
+        local = torch.einsum("btkjd,btkid->btkji", rel, axes)
+        out = torch.relu(local.abs() - half[:, :, :, None])
+        return out.norm(dim=-1).amin(dim=-1)
+
+    with torch.no_grad():
+        d_gt = gap(p_gt)
+    h = torch.relu(gap(p_pred) - d_gt) ** 2 * valid
+    return h.sum(-1) / valid.sum(-1).clamp(min=1)
+
+
 class Trainer:
     def __init__(self, args: argparse.Namespace, stage: str) -> None:
         self.args = args
@@ -96,15 +125,22 @@ class Trainer:
         self.rng = np.random.default_rng(args.seed + 1000 * rank)
 
         t0 = time.time()
-        clips, _ = load_clips(args.data, "train")
+        clips, metas = load_clips(args.data, "train")
+        exclude = set(getattr(args, "exclude_source", None) or [])
+        if exclude:  # hold whole sources out, to measure generalisation on them
+            clips = [c for c, m in zip(clips, metas, strict=True)
+                     if m.get("source") not in exclude]
+            log(f"[{stage}] without sources {sorted(exclude)}: {len(clips)} train clips")
+        box_fn = (box_synthesizer(DEFAULTS["box_drop"]) if stage in ("control", "direct")
+                  else None)
         norm_path = self.out / "normalizer.npz"
         if norm_path.exists():
             self.norm = Normalizer.load(norm_path)
         else:
-            self.norm = fit_normalizer(clips, args.window, np.random.default_rng(args.seed))
+            self.norm = fit_normalizer(clips, args.window, np.random.default_rng(args.seed),
+                                       box_fn=box_fn if stage == "direct" else None)
             if is_main_process():
                 self.norm.save(norm_path)
-        box_fn = box_synthesizer(DEFAULTS["box_drop"]) if stage == "control" else None
         self.train_sampler = WindowSampler(clips, self.norm, args.window,
                                            text_drop=DEFAULTS["text_drop"], box_fn=box_fn)
         val_clips, _ = load_clips(args.data, "val")
@@ -116,8 +152,16 @@ class Trainer:
 
         cfg = DenoiserConfig(d_model=args.d_model, n_layers=args.layers,
                              temporal_kernel=args.temporal_kernel)
-        self.model = BoxMotionModel(cfg, d_box=args.d_model).to(self.device)
         init = getattr(args, "init", None)
+        if stage == "direct":
+            self.model = BoxDenoiser(cfg, d_box=args.d_model, smooth=DEFAULTS["smooth"]).to(
+                self.device)
+            if init:
+                self._warm_start(self.model, Path(init), "teacher")
+            if is_main_process():  # the config first, so a running run's checkpoint loads
+                (self.out / "teacher.json").write_text(json.dumps(self.model.config_dict()))
+        else:
+            self.model = BoxMotionModel(cfg, d_box=args.d_model).to(self.device)
         if stage == "prior" and init:
             self._warm_start(self.model.prior, Path(init), "prior")
         if stage == "control":
@@ -130,6 +174,8 @@ class Trainer:
             self.model.prior.requires_grad_(False)
             params = list(self.model.box_encoder.parameters()) + list(
                 self.model.control.parameters())
+        elif stage == "direct":
+            params = list(self.model.parameters())
         else:
             params = list(self.model.prior.parameters())
         self.params = params
@@ -198,6 +244,8 @@ class Trainer:
 
     def loss(self, b: dict[str, torch.Tensor], t: torch.Tensor | None = None,
              noise_seed: int | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+        if self.stage == "direct":
+            return self.direct_loss(b, t, noise_seed)
         x0 = b["x0"]
         bsz = x0.shape[0]
         gen = None
@@ -231,12 +279,59 @@ class Trainer:
         mpjpe = (((p_pred - p_gt) ** 2).sum(-1).sqrt().mean(-1) * m).sum() / m.sum()
         return total, {"loss": total.item(), "mse": mse.item(), "mpjpe_m": mpjpe.item()}
 
+    def direct_loss(self, b: dict[str, torch.Tensor], t: torch.Tensor | None = None,
+                    noise_seed: int | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+        """End-to-end loss of :class:`BoxDenoiser`: standardised-feature MSE + FK joint
+        positions, velocity, acceleration, planted-foot speed and a box-coverage hinge (all
+        masked to real frames; no per-step weighting: x0 is predicted directly)."""
+        x0 = b["x0"]
+        bsz = x0.shape[0]
+        gen = None
+        if noise_seed is not None:
+            gen = torch.Generator(device=self.device).manual_seed(noise_seed)
+        if t is None:
+            uniform = torch.randint(0, NUM_STEPS, (bsz,), device=self.device, generator=gen)
+            grid = torch.tensor([999, 749, 499, 249], device=self.device)[
+                torch.randint(0, 4, (bsz,), device=self.device, generator=gen)]
+            pick = torch.rand(bsz, device=self.device, generator=gen) < DEFAULTS["grid_prob"]
+            t = torch.where(pick, grid, uniform)
+        noise = torch.randn(x0.shape, device=self.device, generator=gen)
+        ab = self.alpha_bar[t][:, None, None]
+        x_t = ab.sqrt() * x0 + (1 - ab).sqrt() * noise
+        pred = self.net(x_t, t, b["history"], b["hist_mask"], b["text"], b["text_keep"],
+                        b["corners"], b["valid"])
+        m = b["frame_mask"]  # (B, T)
+        msum = m.sum()
+        feat_err = ((pred - x0) ** 2).mean(-1)  # (B, T)
+        p_pred = features_to_positions_torch(pred * self.std + self.mean)  # (B, T, 22, 3)
+        p_gt = b["positions"]
+        fps = 20.0
+        pos_err = ((p_pred - p_gt) ** 2).sum(-1).mean(-1)  # (B, T)
+        v_pred = (p_pred[:, 1:] - p_pred[:, :-1]) * fps  # (B, T-1, 22, 3) m/s
+        v_gt = (p_gt[:, 1:] - p_gt[:, :-1]) * fps
+        mv = m[:, 1:] * m[:, :-1]
+        vel_err = ((v_pred - v_gt) ** 2).sum(-1).mean(-1)  # (B, T-1)
+        a_pred, a_gt = (v_pred[:, 1:] - v_pred[:, :-1]) * fps, (v_gt[:, 1:] - v_gt[:, :-1]) * fps
+        ma = mv[:, 1:] * mv[:, :-1]
+        acc_err = ((a_pred - a_gt) ** 2).sum(-1).mean(-1)  # (B, T-2)
+        contact = (x0[:, 1:, 135:139] * self.std[135:139] + self.mean[135:139]) > 0.5
+        foot_err = ((v_pred[:, :, list(FOOT_JOINTS)] ** 2).sum(-1) * contact).mean(-1)
+        cov = coverage_hinge(p_pred, p_gt, b["corners"], b["valid"])  # (B, T)
+        d = DEFAULTS
+        total = (((feat_err + d["d_w_pos"] * pos_err + d["d_w_cov"] * cov) * m).sum() / msum
+                 + ((d["d_w_vel"] * vel_err + d["d_w_foot"] * foot_err) * mv).sum()
+                 / mv.sum().clamp(min=1.0)
+                 + (d["d_w_acc"] * acc_err * ma).sum() / ma.sum().clamp(min=1.0))
+        mpjpe = (((p_pred - p_gt) ** 2).sum(-1).sqrt().mean(-1) * m).sum() / msum
+        mse = (feat_err * m).sum() / msum
+        return total, {"loss": total.item(), "mse": mse.item(), "mpjpe_m": mpjpe.item()}
+
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
         self.model.eval()
         b = self._tensors(self.val_batch)
         out: dict[str, float] = {}
-        for tv in (100, 500, 900):
+        for tv in ((999, 499, 100) if self.stage == "direct" else (100, 500, 900)):
             t = torch.full((b["x0"].shape[0],), tv, device=self.device, dtype=torch.long)
             _, stats = self.loss(b, t, noise_seed=tv)
             out[f"val_mse_t{tv}"] = stats["mse"]
@@ -267,7 +362,11 @@ class Trainer:
                 1 + np.cos(np.pi * frac)))  # warm-up, then cosine over the budget
             for g in self.opt.param_groups:
                 g["lr"] = lr
-            batch = self._tensors(self.train_sampler.batch(self.rng, args.batch))
+            window = None
+            if self.stage == "direct" and not args.fixed_window:
+                lengths = DEFAULTS["windows"]
+                window = lengths[self.step % len(lengths)]
+            batch = self._tensors(self.train_sampler.batch(self.rng, args.batch, window))
             loss, stats = self.loss(batch)
             self.opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -292,6 +391,12 @@ class Trainer:
         if is_main_process():
             if self.stage == "prior":
                 torch.save(self.model.prior.state_dict(), self.out / "prior.pt")
+            elif self.stage == "direct":
+                torch.save(self.model.state_dict(), self.out / "teacher.pt")
+                meta = {**self.model.config_dict(), "trained": {
+                    "steps": self.step, "minutes": self.elapsed / 60,
+                    "exclude_source": sorted(getattr(self.args, "exclude_source", None) or [])}}
+                (self.out / "teacher.json").write_text(json.dumps(meta))
             else:
                 torch.save(self.model.state_dict(), self.out / "teacher.pt")
                 (self.out / "teacher.json").write_text(json.dumps(self.model.config_dict()))

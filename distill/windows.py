@@ -3,9 +3,11 @@
 A batch is built from random windows of ``window`` frames (20 fps) of the training clips:
 
 * a random yaw about +Y (the boxes carry heading, so the model must read it from them);
-* the window frame of :mod:`models.motion_repr`: x/z shifted so the anchor (the root at the
-  window's first frame, plus Gaussian noise of ``anchor_noise_m``) is the origin - at run time
-  the anchor is the last published root or the boxes' centroid, never exactly the root;
+* the window frame of :mod:`models.motion_repr`: x/z shifted so the anchor is the origin. With
+  boxes the anchor is :func:`models.motion_repr.box_anchor_xz` (the boxes' centroid at the
+  first frame with a box), exactly as the runtime computes it; without boxes (the prior stage,
+  or every box dropped) it is the root at the window's first frame plus Gaussian noise of
+  ``anchor_noise_m``;
 * a history prefix of random length (0 half the time, else 1..window-1 frames) given to the model
   as known frames, which is how the streaming sampler continues published motion;
 * proxy boxes synthesised from the window's joints with the paper's augmentations
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from models.geometry import axis_angle_to_matrix
-from models.motion_repr import MOTION_DIM, Normalizer, motion_to_features
+from models.motion_repr import MOTION_DIM, Normalizer, box_anchor_xz, motion_to_features
 from models.skeleton import CANONICAL, foot_contacts
 
 
@@ -83,16 +85,18 @@ class WindowSampler:
         self.p = np.maximum(lengths - window + 1, 1.0)
         self.p /= self.p.sum()
 
-    def batch(self, rng: np.random.Generator, size: int) -> dict[str, np.ndarray]:
+    def batch(self, rng: np.random.Generator, size: int,
+              window: int | None = None) -> dict[str, np.ndarray]:
         """Arrays: x0 (B, T, D) normalised; positions (B, T, 22, 3); history (B, T, D);
         hist_mask (B, T); frame_mask (B, T); text (B, 384); text_keep (B,); and, with box_fn,
-        corners (B, T, K, 8, 3) and valid (B, T, K)."""
-        t = self.window
-        x0 = np.empty((size, t, MOTION_DIM), np.float32)
+        corners (B, T, K, 8, 3) and valid (B, T, K). ``window`` overrides the frame count T."""
+        t = window or self.window
+        feats = np.empty((size, t, MOTION_DIM), np.float32)
         pos = np.empty((size, t, 22, 3), np.float32)
         frame_mask = np.ones((size, t), np.float32)
         text = np.empty((size, self.clips[0].text.shape[0]), np.float32)
         idx = rng.choice(len(self.clips), size=size, p=self.p)
+        anchors = np.empty((size, 2))  # root + noise: replaced by the boxes' anchor below
         for b, ci in enumerate(idx):
             c = self.clips[ci]
             n = len(c.features)
@@ -102,18 +106,30 @@ class WindowSampler:
                 frame_mask[b, len(f):] = 0.0
                 f = np.concatenate([f, np.repeat(f[-1:], t - len(f), axis=0)])
                 p = np.concatenate([p, np.repeat(p[-1:], t - len(p), axis=0)])
-            anchor = f[0, [0, 2]] + rng.normal(scale=self.anchor_noise_m, size=2)
-            f, p = _yaw(f, p, float(rng.uniform(0, 2 * np.pi)), anchor)
-            x0[b] = self.norm.normalize(f)
-            pos[b] = p
+            anchors[b] = rng.normal(scale=self.anchor_noise_m, size=2)
+            # yaw about the root's first position (kept there until the anchor is known)
+            feats[b], pos[b] = _yaw(f, p, float(rng.uniform(0, 2 * np.pi)), f[0, [0, 2]])
             text[b] = c.text
+        out: dict[str, np.ndarray] = {}
+        if self.box_fn is not None:
+            corners, valid = self.box_fn(pos, rng)
+            for b in range(size):
+                a = box_anchor_xz(corners[b], valid[b])
+                if a is not None:
+                    anchors[b] = a
+            shift = np.stack([anchors[:, 0], np.zeros(size), anchors[:, 1]], axis=1)
+            corners = corners - (shift[:, None, None, None, :] * valid[..., None, None])
+            out["corners"], out["valid"] = corners.astype(np.float32), valid
+        else:
+            shift = np.stack([anchors[:, 0], np.zeros(size), anchors[:, 1]], axis=1)
+        feats[:, :, 0:3] -= shift[:, None].astype(np.float32)
+        pos -= shift[:, None, None].astype(np.float32)
+        x0 = self.norm.normalize(feats)
         hist_len = np.where(rng.random(size) < 0.5, 0, rng.integers(1, t, size=size))
         hist_mask = (np.arange(t)[None] < hist_len[:, None]).astype(np.float32)
         has_text = np.linalg.norm(text, axis=1) > 0
         text_keep = ((rng.random(size) >= self.text_drop) & has_text).astype(np.float32)
-        out = {"x0": x0, "positions": pos, "history": x0 * hist_mask[..., None],
-               "hist_mask": hist_mask, "frame_mask": frame_mask, "text": text,
-               "text_keep": text_keep}
-        if self.box_fn is not None:
-            out["corners"], out["valid"] = self.box_fn(pos, rng)
+        out.update({"x0": x0, "positions": pos, "history": x0 * hist_mask[..., None],
+                    "hist_mask": hist_mask, "frame_mask": frame_mask, "text": text,
+                    "text_keep": text_keep})
         return out

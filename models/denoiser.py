@@ -11,8 +11,12 @@
   enter through a zero-initialised projection at the input, and each copied block feeds the
   prior's matching block through a zero-initialised projection (ControlNet). At initialisation
   the branch changes nothing, so training starts from the prior's behaviour.
-* :class:`BoxMotionModel` - prior + box encoder + branch; the object that is trained, sampled
-  and exported.
+* :class:`BoxMotionModel` - prior + box encoder + branch (sessions 1-2; kept so the committed
+  comparison weights load).
+* :class:`BoxDenoiser` - the generator trained since session 3: one transformer conditioned
+  *directly* on per-frame box codes (the same permutation-invariant box encoder), trained end to
+  end, predicting x0 directly (no skip path, so no residual noise reaches the output) through a
+  fixed binomial low-pass over frames (smooth by construction).
 
 Tensors: motion (B, T, D) standardised features (:mod:`models.motion_repr`); t (B,) integer
 steps; history (B, T, D) with hist_mask (B, T) in {0, 1}; text (B, text_dim) with
@@ -22,6 +26,7 @@ text_keep (B,) in {0, 1}; corners (B, T, K, 8, 3) window-frame metres; valid (B,
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import asdict, dataclass
 
 import torch
@@ -156,3 +161,78 @@ class BoxMotionModel(nn.Module):
 
     def config_dict(self) -> dict:
         return {"denoiser": asdict(self.cfg), "d_box": self.d_box}
+
+
+def binomial_kernel(width: int) -> torch.Tensor:
+    """(width,) normalised binomial weights, e.g. 5 -> [1, 4, 6, 4, 1] / 16 (a Gaussian with
+    sigma = sqrt(width - 1) / 2 frames)."""
+    w = torch.tensor([float(math.comb(width - 1, i)) for i in range(width)])
+    return w / w.sum()
+
+
+class BoxDenoiser(nn.Module):
+    """End-to-end box-conditioned denoiser. ``forward`` predicts x0 (B, T, D).
+
+    Per frame token: ``in_proj([x_t, history * mask, mask]) + box_proj(box_code)``; one
+    conditioning token (diffusion step + text) is prepended, as in MDM. Blocks are the prior's
+    (attention over frames + a depthwise temporal convolution). The output head predicts x0
+    directly and passes it through a fixed binomial low-pass over frames (``smooth`` taps,
+    replicate padding), so frame-to-frame noise cannot reach the motion whatever the weights.
+    """
+
+    arch = "direct"
+
+    def __init__(self, cfg: DenoiserConfig, d_box: int = 256, smooth: int = 5) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.d_box = d_box
+        self.smooth = smooth
+        d = cfg.d_model
+        self.box_encoder = BoxEncoder(d_box)
+        self.in_proj = nn.Linear(2 * cfg.motion_dim + 1, d)  # [x_t, history * mask, mask]
+        self.box_proj = nn.Linear(d_box, d)
+        self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
+        self.text_proj = nn.Linear(cfg.text_dim, d)
+        self.register_buffer("pos", sinusoidal_positions(cfg.max_frames + 1, d), persistent=False)
+        self.blocks = nn.ModuleList(
+            Block(d, cfg.n_heads, cfg.ff_mult, cfg.dropout, cfg.temporal_kernel)
+            for _ in range(cfg.n_layers)
+        )
+        self.ln_out = nn.LayerNorm(d)
+        self.out = nn.Linear(d, cfg.motion_dim)
+        k = binomial_kernel(max(smooth, 1))
+        self.register_buffer("kernel", k.repeat(cfg.motion_dim, 1, 1), persistent=False)
+
+    def lowpass(self, x: torch.Tensor) -> torch.Tensor:
+        """Binomial smoothing over frames. x (B, T, D) -> (B, T, D)."""
+        if self.smooth <= 1:
+            return x
+        pad = self.smooth // 2
+        xt = nn.functional.pad(x.transpose(1, 2), (pad, pad), mode="replicate")  # (B, D, T+2p)
+        return nn.functional.conv1d(xt, self.kernel, groups=x.shape[-1]).transpose(1, 2)
+
+    def forward(self, x_t: torch.Tensor, t: torch.Tensor, history: torch.Tensor,
+                hist_mask: torch.Tensor, text: torch.Tensor, text_keep: torch.Tensor,
+                corners: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        m = hist_mask[..., None]  # (B, T, 1)
+        frames = self.in_proj(torch.cat([x_t, history * m, m], dim=-1))  # (B, T, d)
+        frames = frames + self.box_proj(self.box_encoder(corners, valid))
+        cond = self.time_mlp(timestep_embedding(t, self.cfg.d_model))
+        cond = cond + self.text_proj(text) * text_keep[:, None]
+        h = torch.cat([cond[:, None], frames], dim=1)  # (B, 1 + T, d)
+        h = h + self.pos[: h.shape[1]]
+        for blk in self.blocks:
+            h = blk(h)
+        return self.lowpass(self.out(self.ln_out(h[:, 1:])))
+
+    def config_dict(self) -> dict:
+        return {"arch": self.arch, "denoiser": asdict(self.cfg), "d_box": self.d_box,
+                "smooth": self.smooth}
+
+
+def build_model(meta: dict) -> nn.Module:
+    """The model a saved ``teacher.json`` describes (``arch`` absent: the ControlNet model)."""
+    cfg = DenoiserConfig.from_dict(meta["denoiser"])
+    if meta.get("arch", "controlnet") == "direct":
+        return BoxDenoiser(cfg, meta["d_box"], meta.get("smooth", 5))
+    return BoxMotionModel(cfg, meta["d_box"])

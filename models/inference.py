@@ -34,6 +34,7 @@ from models.motion_repr import (
     CONTACT,
     MOTION_DIM,
     Normalizer,
+    box_anchor_xz,
     features_to_motion,
     motion_to_features,
 )
@@ -310,12 +311,11 @@ class StreamingGenerator:
         boxes = list(self.boxes)[-t:]
         corners = np.stack([b[0] for b in boxes])  # (T, 8, 8, 3)
         valid = np.stack([b[1] for b in boxes])  # (T, 8)
-        if h:
-            anchor = hist[-1, [0, 2]]
-        elif valid.any():
-            anchor = corners[valid][..., [0, 2]].reshape(-1, 2).mean(0)
-        else:
-            anchor = np.zeros(2)
+        # the window frame is anchored at the boxes (as in training), never at the generated
+        # root: a root that followed its own past would drift away from the boxes
+        anchor = box_anchor_xz(corners, valid)
+        if anchor is None:
+            anchor = hist[-1, [0, 2]] if h else np.zeros(2)
         shift = np.array([anchor[0], 0.0, anchor[1]], np.float32)
         hist_local = hist.copy()
         if h:

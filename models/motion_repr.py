@@ -40,6 +40,17 @@ CONTACT = slice(3 + NUM_JOINTS * 6, 3 + NUM_JOINTS * 6 + 4)
 MOTION_DIM = 3 + NUM_JOINTS * 6 + 4
 
 
+def box_anchor_xz(corners: np.ndarray, valid: np.ndarray) -> np.ndarray | None:
+    """Window anchor (2,) = mean x/z of the valid box centres at the first frame that has a
+    valid box; None when no frame has one. corners (T, K, 8, 3) metres, valid (T, K) bool."""
+    has = np.asarray(valid).any(axis=1)  # (T,)
+    if not has.any():
+        return None
+    f = int(np.argmax(has))
+    centres = np.asarray(corners[f], np.float64).mean(axis=1)[np.asarray(valid[f])]  # (k, 3)
+    return centres[:, [0, 2]].mean(axis=0)
+
+
 def motion_to_features(root: np.ndarray, local_rot: np.ndarray,
                        contacts: np.ndarray) -> np.ndarray:
     """Pack a motion. root (T, 3), local_rot (T, 22, 3, 3), contacts (T, 4) -> (T, 139) float32."""

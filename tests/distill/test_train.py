@@ -86,9 +86,9 @@ def test_distill_exports_an_onnx_student_that_matches_torch(trained: Path, tiny_
     assert meta["streaming"]["sampler"] == "consistency"
     from distill.consistency import boundary
     from distill.export import example_inputs
-    from models.denoiser import BoxMotionModel, DenoiserConfig
+    from models.denoiser import build_model
 
-    student = BoxMotionModel(DenoiserConfig.from_dict(meta["denoiser"]), meta["d_box"]).eval()
+    student = build_model(meta).eval()
     student.load_state_dict(torch.load(out / "student.pt"))
     ins = example_inputs(1, 16, 6)
     c = meta["consistency"]
@@ -112,9 +112,95 @@ def test_eval_rows(trained: Path, tiny_dataset: Path, tmp_path: Path) -> None:
             "foot_skate_gt", "jitter", "jitter_gt"}
     assert all(keys <= set(r) for r in rows)
     assert {(r["method"], r["boxes"], r["guidance"]) for r in rows} == {
-        (m, b, gd) for b in (1, 6) for m, gd in (("baseline", False), ("teacher", False),
-                                                  ("teacher", True))}
+        (m, b, gd) for b in (1, 6) for m, gd in (("baseline", False), ("retrieval", False),
+                                                  ("teacher", False), ("teacher", True))}
     # guidance can only bring boxes and joints closer on the same samples
     by = {(r["method"], r["boxes"], r["guidance"]): r for r in rows}
     assert by[("teacher", 6, True)]["coverage"] >= by[("teacher", 6, False)]["coverage"]
     assert list(tmp_path.glob("r_*.png"))
+
+
+@pytest.fixture(scope="module")
+def trained_direct(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("direct")
+    rc = main(["train", "--data", str(tiny_dataset), "--out", str(out), "--steps", "3",
+               "--batch", "4", "--window", "24", "--d-model", "64", "--layers", "2",
+               "--exclude-source", "nothing-by-this-name"])
+    assert rc == 0
+    return out
+
+
+def test_direct_is_the_default_stage_and_records_its_training(trained_direct: Path) -> None:
+    meta = json.loads((trained_direct / "teacher.json").read_text())
+    assert meta["arch"] == "direct"
+    assert meta["trained"]["steps"] == 3
+    assert meta["trained"]["exclude_source"] == ["nothing-by-this-name"]
+    assert (trained_direct / "ckpt_direct.pt").exists()
+
+
+def test_direct_loss_goes_down(tiny_dataset: Path, tmp_path: Path) -> None:
+    import argparse
+
+    from distill.train import add_arguments
+    from distill.trainer import Trainer
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    args = p.parse_args(["--data", str(tiny_dataset), "--out", str(tmp_path), "--batch", "8",
+                         "--window", "24", "--steps", "40", "--lr", "1e-3", "--d-model", "64",
+                         "--layers", "2"])
+    tr = Trainer(args, "direct")
+    before = tr.validate()["val_mpjpe_m_t999"]
+    tr.train()
+    after = tr.validate()["val_mpjpe_m_t999"]
+    assert after < 0.8 * before, (before, after)
+
+
+def test_exclude_source_leaves_clips_out(tiny_dataset: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="no training clips"):
+        main(["train", "--data", str(tiny_dataset), "--out", str(tmp_path), "--steps", "1",
+              "--batch", "2", "--window", "24", "--d-model", "32", "--layers", "1",
+              "--exclude-source", "fixture"])
+
+
+def test_coverage_hinge() -> None:
+    from distill.trainer import coverage_hinge
+
+    corners = torch.from_numpy(g.box_to_corners(np.zeros(3), np.eye(3), np.full(3, 0.1))
+                               ).float()[None, None, None]  # (1, 1, 1, 8, 3)
+    valid = torch.ones(1, 1, 1, dtype=torch.bool)
+    inside = torch.zeros(1, 1, 22, 3)
+    outside = inside + torch.tensor([0.5, 0.0, 0.0])
+    assert float(coverage_hinge(inside, inside, corners, valid)) == 0.0
+    # 0.4 m outside the box while the ground truth is inside: 0.4^2
+    assert abs(float(coverage_hinge(outside, inside, corners, valid)) - 0.16) < 1e-5
+    # no worse than the ground truth: no penalty
+    assert float(coverage_hinge(outside, outside, corners, valid)) == 0.0
+    assert float(coverage_hinge(outside, inside, corners, ~valid)) == 0.0
+
+
+def test_eval_runtime_mode_rows(trained_direct: Path, tiny_dataset: Path, tmp_path: Path) -> None:
+    (trained_direct / "generator.json").write_text(json.dumps(
+        {"streaming": {"sampler": "consistency", "steps": 2, "guidance": False}}))
+    out = tmp_path / "rows.json"
+    assert main(["eval", "--data", str(tiny_dataset), "--model", str(trained_direct),
+                 "--window", "24", "--boxes", "4", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert [(r["method"], r["guidance"]) for r in rows] == [
+        ("baseline", False), ("retrieval", False), ("generator", False)]
+    gen = rows[-1]
+    assert gen["sampler"] == "consistency" and gen["steps"] == 2
+    # retrieval copies a real training window: its jitter is mocap-like, finite
+    assert np.isfinite(rows[1]["mpjpe_m"]) and rows[1]["coverage"] > 0.3
+
+
+def test_eval_holdout_source(trained_direct: Path, tiny_dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rows.json"
+    with pytest.raises(ValueError, match="no clip of source"):
+        main(["eval", "--data", str(tiny_dataset), "--model", str(trained_direct),
+              "--window", "24", "--boxes", "1", "--holdout", "elsewhere"])
+    assert main(["eval", "--data", str(tiny_dataset), "--model", str(trained_direct),
+                 "--window", "24", "--boxes", "1", "--holdout", "fixture", "--no-retrieval",
+                 "--steps", "1", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert {r["method"] for r in rows} == {"baseline", "teacher"}
