@@ -19,8 +19,16 @@ and :class:`capture.pipeline.CapturePipeline` runs over the frames. Per row:
 * ``ms_per_frame``: median wall time of the whole chain per frame; ``stage_ms``: median per
   stage.
 
+* ``low_conf_frac``: share of the valid boxes whose pose rested on a guess only (monocular:
+  the relief guess before the part turned enough for its structure, or its mask followed
+  without tracks; :attr:`capture.fitting.PartFitter.low_confidence`).
+
 Motions: ``walk`` (the preset's motion from t = 0), ``fast`` (1.6x speed), ``late`` (from
-t = 6 s: turning and waving). Prints a table; ``--json OUT`` writes the rows.
+t = 6 s: turning and waving), ``slow`` (0.35x speed: the parts turn slowly, the hard case
+for structure from motion). Camera (``camera`` key): ``fixed``, or ``height`` -- the camera
+bobs up and down by +-5 cm (period 2 s) while the pipeline keeps the calibration of frame 0
+(a camera-height error that moves); these rows run for the ``walk`` motion without
+occlusion. Prints a table; ``--json OUT`` writes the rows.
 """
 
 from __future__ import annotations
@@ -36,7 +44,10 @@ import numpy as np
 from capture.onnx_models import add_plugin_arguments
 
 PRESETS = {1: "box1", 4: "upper4", 6: "humanoid6"}
-MOTIONS = {"walk": (1.0, 0.0), "fast": (1.6, 0.0), "late": (1.0, 6.0)}  # (speed, start s)
+MOTIONS = {"walk": (1.0, 0.0), "fast": (1.6, 0.0), "late": (1.0, 6.0),
+           "slow": (0.35, 0.0)}  # (speed, start s)
+#: The ``height`` camera: vertical bob amplitude (m) and period (s) of the moving camera.
+HEIGHT_ERROR_M, HEIGHT_PERIOD_S = 0.05, 2.0
 KEYS = ("parts", "occlusion", "motion", "depth", "rot_err_deg", "trans_err_cm", "mask_iou",
         "tracked_frac", "ms_per_frame")
 
@@ -47,6 +58,8 @@ class Scenario:
     occlusion: str  # "none" | "hand"
     motion: str
     depth: str  # "rgbd" | "mono"
+    camera: str = "fixed"  # "fixed" | "height" (module docstring)
+    look: str = "toy"  # "toy" (a colour per part) | "plush" (capture.scene.plush)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,7 +71,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="part counts to run, from 1 (box1), 4 (upper4), 6 (humanoid6)")
     parser.add_argument("--occlusion", default="none,hand",
                         help="occlusion levels: none, hand (a hand passes over the parts)")
-    parser.add_argument("--motions", default="walk,fast,late",
+    parser.add_argument("--camera", default="fixed,height",
+                        help="cameras: fixed, height (bobs +-5 cm while the pipeline keeps "
+                             "frame 0's calibration; walk motion, no occlusion only)")
+    parser.add_argument("--looks", default="toy,plush",
+                        help="scene looks: toy (a distinct colour per part over the table), "
+                             "plush (every part the same fur texture, soft edges, a busy moving "
+                             "photographic background; capture.scene.plush)")
+    parser.add_argument("--motions", default="walk,fast,late,slow",
                         help=f"motions from {', '.join(MOTIONS)}")
     parser.add_argument("--depth", default="rgbd,mono",
                         help="depth modes: rgbd (the scene's depth), mono (no depth: ground "
@@ -107,6 +127,22 @@ def box_rot_err_deg(corners_est: np.ndarray, world_from_part: np.ndarray,
     return err
 
 
+def _move_camera(scene, nominal: np.ndarray, frame_id: int) -> None:  # noqa: ANN001
+    """Put the scene's camera HEIGHT_ERROR_M * sin(2 pi t / HEIGHT_PERIOD_S) above its nominal
+    pose ``nominal`` (4, 4) world_from_camera for frame ``frame_id`` (background re-rendered
+    without supersampling: about 0.1 s a frame)."""
+    from capture.scene.render import render_background
+    from models.geometry import invert_transform
+
+    t = frame_id / scene.fps
+    wfc = nominal.copy()
+    wfc[1, 3] += HEIGHT_ERROR_M * np.sin(2 * np.pi * t / HEIGHT_PERIOD_S)
+    scene.world_from_camera = wfc
+    scene.camera_from_world = invert_transform(wfc)
+    scene.background, scene.background_depth = render_background(scene.intrinsics, wfc,
+                                                                  scene.board, ss=1)
+
+
 def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
                  tracker: str | None = None) -> dict:
     """Render, prompt, track and score one scenario -> a row dict (module docstring)."""
@@ -115,14 +151,30 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
     from capture.sources.synthetic import SyntheticScene
 
     speed, start_s = MOTIONS[sc.motion]
-    scene = SyntheticScene(ProceduralPuppet(PRESETS[sc.parts], speed=speed),
-                           occluder=sc.occlusion == "hand", seed=sc.parts)
+    from capture.scene.plush import PlushScene  # same-texture parts, moving busy background
+
+    scene = (PlushScene if sc.look == "plush" else SyntheticScene)(
+        ProceduralPuppet(PRESETS[sc.parts], speed=speed), occluder=sc.occlusion == "hand",
+        seed=sc.parts)
     first = int(round(start_s * scene.fps))
+    nominal = scene.world_from_camera.copy()
     pipe = CapturePipeline(PipelineConfig(segmenter_model=segmenter, tracker_model=tracker,
-                                          use_depth=sc.depth == "rgbd"))
+                                          use_depth=sc.depth == "rgbd",
+                                          world_from_camera=nominal))
     gts, ious, stage, totals = {}, [], {}, []
     boxes = []
-    f0 = scene.render(first)
+    low: dict[int, list[bool]] = {}  # frame id -> per pipeline part: pose rested on a guess
+
+    def render(i: int):  # noqa: ANN202 - a CapturedFrame
+        if sc.camera == "height":
+            _move_camera(scene, nominal, i)
+        return scene.render(i)
+
+    def note_low(frame_id: int) -> None:
+        if pipe.fitter is not None:
+            low[frame_id] = list(pipe.fitter.low_confidence)
+
+    f0 = render(first)
     gts[f0.frame_id] = f0.gt
     prompts = _clicks(f0.gt.labels, scene.part_names)
     order = [scene.part_names.index(p.name) for p in prompts.parts]
@@ -130,9 +182,10 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
     if res.boxes is not None:
         boxes.append(res.boxes)
     for i in range(first + 1, first + frames):
-        f = scene.render(i)
+        f = render(i)
         gts[f.frame_id] = f.gt
         res = pipe.process(f)
+        note_low(f.frame_id)
         totals.append(res.stage_ms["total"])
         for k, v in res.stage_ms.items():
             stage.setdefault(k, []).append(v)
@@ -144,7 +197,7 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
         if res.boxes is not None:
             boxes.append(res.boxes)
     boxes += pipe.flush()
-    rot, motion, trans, valid, counted = [], [], [], 0, 0
+    rot, motion, trans, valid, counted, n_low = [], [], [], 0, 0, 0
     ref = boxes[0]
     g_ref = gts[ref.frame_id]
     for b in boxes:
@@ -155,6 +208,8 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
                 valid += bool(b.valid[j])
             if not b.valid[j]:
                 continue
+            flags = low.get(b.frame_id, [])
+            n_low += bool(flags[j]) if j < len(flags) else 0
             rot.append(box_rot_err_deg(b.corners[j], g.world_from_part[k], g.half_extents[k]))
             trans.append(100 * np.linalg.norm(b.world_from_box[j, :3, 3]
                                               - g.world_from_part[k, :3, 3]))
@@ -164,12 +219,14 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
                 motion.append(_rot_deg(r_est, r_gt))
     return {
         "parts": sc.parts, "occlusion": sc.occlusion, "motion": sc.motion, "depth": sc.depth,
+        "camera": sc.camera, "look": sc.look,
         "rot_err_deg": float(np.mean(rot)) if rot else float("nan"),
         "rot_err_p95_deg": float(np.percentile(rot, 95)) if rot else float("nan"),
         "rot_motion_err_deg": float(np.mean(motion)) if motion else float("nan"),
         "trans_err_cm": float(np.mean(trans)) if trans else float("nan"),
         "mask_iou": float(np.mean(ious)) if ious else float("nan"),
         "tracked_frac": valid / max(counted, 1),
+        "low_conf_frac": n_low / max(len(rot), 1),
         "ms_per_frame": float(np.median(totals)),
         "stage_ms": {k: float(np.median(v)) for k, v in stage.items()},
         "frames": frames,
@@ -177,14 +234,17 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
 
 
 def format_table(rows: list[dict]) -> str:
-    head = ("parts", "occl", "motion", "depth", "rot°", "rot p95°", "motion°", "trans cm",
-            "IoU", "tracked", "ms/frame")
+    head = ("parts", "occl", "motion", "depth", "camera", "look", "rot°", "rot p95°", "motion°",
+            "trans cm", "IoU", "tracked", "low conf", "ms/frame")
     lines = ["  ".join(f"{h:>8}" for h in head)]
     for r in rows:
-        cells = (r["parts"], r["occlusion"], r["motion"], r["depth"], f"{r['rot_err_deg']:.2f}",
+        cells = (r["parts"], r["occlusion"], r["motion"], r["depth"], r.get("camera", "fixed"),
+                 r.get("look", "toy"),
+                 f"{r['rot_err_deg']:.2f}",
                  f"{r['rot_err_p95_deg']:.2f}", f"{r['rot_motion_err_deg']:.2f}",
                  f"{r['trans_err_cm']:.2f}",
-                 f"{r['mask_iou']:.3f}", f"{r['tracked_frac']:.3f}", f"{r['ms_per_frame']:.1f}")
+                 f"{r['mask_iou']:.3f}", f"{r['tracked_frac']:.3f}",
+                 f"{r.get('low_conf_frac', float('nan')):.3f}", f"{r['ms_per_frame']:.1f}")
         lines.append("  ".join(f"{c:>8}" for c in cells))
     return "\n".join(lines)
 
@@ -208,21 +268,27 @@ def run(args: argparse.Namespace) -> int:
         occl = _split(args.occlusion, {"none", "hand"}, "occlusion level")
         motions = _split(args.motions, set(MOTIONS), "motion")
         depths = _split(args.depth, {"rgbd", "mono"}, "depth mode")
+        cameras = _split(args.camera, {"fixed", "height"}, "camera")
+        looks = _split(args.looks, {"toy", "plush"}, "look")
     except ValueError as exc:
         print(f"capture eval: {exc}", file=sys.stderr)
         return 2
     if args.frames < 10:
         print("capture eval: --frames must be at least 10", file=sys.stderr)
         return 2
-    scenarios = [Scenario(p, o, m, d) for d in depths for p in parts for o in occl
-                 for m in motions]
+    scenarios = [Scenario(p, o, m, d, "fixed", look) for look in looks for d in depths
+                 for p in parts for o in occl for m in motions if "fixed" in cameras]
+    if "height" in cameras:
+        scenarios += [Scenario(p, "none", "walk", d, "height") for d in depths for p in parts
+                      if "toy" in looks]
     rows = []
     t0 = time.perf_counter()
     for i, sc in enumerate(scenarios):
         row = run_scenario(sc, args.frames, args.segmenter, args.tracker)
         rows.append(row)
         print(f"[{i + 1}/{len(scenarios)}] parts={sc.parts} occlusion={sc.occlusion} "
-              f"motion={sc.motion} depth={sc.depth}: rot {row['rot_err_deg']:.2f} deg, "
+              f"motion={sc.motion} depth={sc.depth} camera={sc.camera} look={sc.look}: "
+              f"rot {row['rot_err_deg']:.2f} deg, "
               f"trans {row['trans_err_cm']:.2f} cm, IoU {row['mask_iou']:.3f} "
               f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
     print(format_table(rows))

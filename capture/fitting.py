@@ -90,6 +90,10 @@ class FitConfig:
     lock_fit_px: float = 1.5  # a lock whose outline is further off than this is a guess
     rebox_min_points: int = 10  # structure points (seen in >= 2 keyframes) to re-make a box
     rebox_deg: float = 15.0  # re-make it again once the keyframes span this much more rotation
+    sfm_until_boxed: bool = False  # adjust only until the box is made from the structure
+    lock_after_box: bool = False  # silhouette lock only once the box rests on the structure
+    adjacency_slack_m: float = 0.03  # mono: parts further apart than touching + this: re-depth
+    anchor_min_points: int = 12  # ... towards the nearest part tracked by at least this many
     rebox_margin_px: float = 4.0  # tracks keep off the mask border: the box reaches this further
     low_quality: float = 0.3  # quality cap of a pose resting on the relief guess or the mask
     follow_min_px: int = 30  # mask pixels needed to follow a part without PnP
@@ -297,6 +301,10 @@ class PartFitter:
             for k, box in enumerate(self.parts):
                 if box is not None and meas[k] is None:
                     meas[k] = self._follow(k, box, tracker, labels)
+            if self.cfg.sfm_until_boxed:  # boxed parts keep their structure: no more views
+                for k in [k for k in self._pending if self._boxed_span[k] > 0]:
+                    del self._pending[k]
+            self._keep_together(meas)
             if self._pending and self.cfg.use_sfm:  # one adjustment per frame: the oldest
                 k = min(self._pending, key=self._pending.__getitem__)
                 del self._pending[k]
@@ -363,7 +371,8 @@ class PartFitter:
             pose, q, inl = box.fit_pnp(anchors, pix, self.intr, self.world_from_camera)
             if pose is not None:
                 bad[idx[~inl]] = True
-        if depth is None and self.cfg.silhouette is not None:
+        if depth is None and self.cfg.silhouette is not None and (
+                not self.cfg.lock_after_box or self._boxed_span[k] > 0):
             locked = self._lock(k, box, labels, pose, anchors[~bad[idx]], pix[~bad[idx]])
             self._lock_ok[k] = False
             if locked is not None:
@@ -383,7 +392,7 @@ class PartFitter:
         box.world_from_part = pose
         if depth is None:
             self._observe(k, tracker, pose)
-            if not self.cfg.use_sfm:
+            if not self.cfg.use_sfm or (self.cfg.sfm_until_boxed and self._boxed_span[k] > 0):
                 self._retriangulate(k, tracker, pose)
         faces = box.observe_faces(surface, self.world_from_camera, pose) if len(surface) else None
         if faces_mono is not None:  # the window keeps the median of these extents
@@ -530,6 +539,38 @@ class PartFitter:
         self.structure[k].transform(new_from_part)
         self.rebased[k] = True
         return True
+
+    def _keep_together(self, meas: list[Measurement | None]) -> None:
+        """Monocular adjacency: a puppet's parts touch. Depth along its viewing ray is what a
+        part's pose from few tracks gets wrong; a measured part whose box centre is further
+        from every well-tracked part (>= anchor_min_points tracks) than the two could be
+        when touching (sum of their largest half extents + adjacency_slack_m) slides along
+        its ray to the point nearest the closest such part (its image stays where it is).
+        Such a pose counts as low-confidence (no tracks: ``n_points`` 0)."""
+        centres = {}
+        for k, (m, box) in enumerate(zip(meas, self.parts, strict=True)):
+            if m is not None and box is not None:
+                centres[k] = (m.pose @ np.append((box.lo + box.hi) / 2, 1.0))[:3]
+        refs = [k for k in centres if meas[k].n_points >= self.cfg.anchor_min_points]
+        cam = self.world_from_camera[:3, 3]
+        for k, c in centres.items():
+            if k in refs or not refs:
+                continue
+            reach = {j: float(self.parts[k].half.max() + self.parts[j].half.max())
+                     + self.cfg.adjacency_slack_m for j in refs}
+            gaps = {j: float(np.linalg.norm(c - centres[j])) for j in refs}
+            if any(gaps[j] <= reach[j] for j in refs):
+                continue
+            j = min(gaps, key=gaps.__getitem__)
+            ray = (c - cam) / np.linalg.norm(c - cam)
+            s_near = float((centres[j] - cam) @ ray)  # the ray's point nearest part j
+            if s_near <= 0.05:
+                continue
+            pose = meas[k].pose.copy()
+            pose[:3, 3] += cam + s_near * ray - c
+            self.parts[k].world_from_part = pose
+            meas[k] = Measurement(pose, min(meas[k].quality, self.cfg.low_quality),
+                                  meas[k].faces, 0)
 
     def _remember_offset(self, k: int, labels: np.ndarray) -> None:
         """Remember where part k's box centre projects relative to its mask centroid."""

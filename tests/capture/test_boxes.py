@@ -151,7 +151,7 @@ def test_window_rejects_an_outlier_frame_and_states_its_delay() -> None:
 
 
 def test_occluded_part_is_missing_with_one_warning_and_a_recovery() -> None:
-    w = _window(delay=1, past=3, warn_frames=5)
+    w = _window(delay=1, past=3, warn_frames=5, predict_frames=0)  # no 1-frame prediction
     frames, events = [], []
     for t in range(30):
         m = None if 10 <= t < 20 else _meas(1.0 * t, 0.0)
@@ -237,3 +237,32 @@ def test_monocular_anchors_are_retriangulated_once_the_part_turns() -> None:
         fitter._retriangulate(0, tracker, pose)
     assert np.abs(tracker.anchor - truth).max() < 1e-3  # the relief is recovered
     assert np.abs(guess - truth).max() > 0.01
+
+
+def test_monocular_part_without_tracks_is_followed_by_its_mask() -> None:
+    """A visible part whose tracks are all gone keeps a pose (low confidence): its box moves
+    with the mask's centroid at its depth, its orientation kept."""
+    from capture.fitting import FitConfig, PartFitter
+    from capture.tracking import LKTracker
+
+    half = np.array([0.05, 0.03, 0.02])
+    fitter = PartFitter(FitConfig(), INTR, CAM)
+    fitter.add_part()
+    start = make_transform(axis_angle_to_matrix(np.array([0.0, 0.3, 0.0])), [0.0, 0.4, 0.0])
+    fitter.parts[0] = PartBox(start.copy(), -half, half, BoxConfig())
+    labels = np.zeros((480, 640), np.uint8)
+    labels[200:260, 280:360] = 1
+    tracker = LKTracker()  # no tracks at all
+    fitter._remember_offset(0, labels)
+    moved = np.zeros_like(labels)
+    moved[200:260, 292:372] = 1  # the part slid 12 px to the right
+    m = fitter.measure_all(tracker, moved, None)[0]
+    assert m is not None and fitter.low_confidence[0] and m.quality <= fitter.cfg.low_quality
+    cam_from_world = invert_transform(CAM)
+    before = transform_points(cam_from_world @ start, np.zeros((1, 3)))[0]
+    after = transform_points(cam_from_world @ m.pose, np.zeros((1, 3)))[0]
+    shift = (after[:2] / after[2] - before[:2] / before[2]) * INTR.fx
+    assert abs(shift[0] - 12.0) < 0.5 and abs(shift[1]) < 0.5
+    assert abs(after[2] - before[2]) < 1e-9
+    assert _angle(m.pose[:3, :3], start[:3, :3]) < 1e-9
+    assert fitter.measure_all(tracker, np.zeros_like(labels), None)[0] is None  # gone: missing
