@@ -2,14 +2,17 @@
 
 Input per frame and part: a raw :class:`capture.boxes.Measurement` (pose or None, quality, seen
 face coordinates). Frame ``t`` is emitted when frame ``t + delay`` arrives (``delay`` frames of
-latency, a parameter; :meth:`SlidingWindow.flush` emits the rest at the end of a stream).
+latency, a parameter, 0 by default: the filter is causal, it predicts rather than waits;
+:meth:`SlidingWindow.flush` emits the rest at the end of a stream).
 
 Pose of part k at the emitted frame e: over the frames ``e - past .. e + delay`` that measured
 it, rotations are taken in the tangent space of the medoid pose and translations as they are;
 a constant-velocity line is fitted, frames whose residual exceeds the tolerances are dropped
 (outlier frames) and the line refitted; the emitted pose is the line at e. A frame without a
 measurement inside a gap bridged on both sides is interpolated (brief track loss, lower
-confidence); a part with no measurement at e and none after it in the window is *missing*:
+confidence); one with measurements only before it is predicted from the line for
+``predict_frames`` frames when the window's past is consistent (every frame an inlier);
+otherwise a part with no measurement at e and none after it in the window is *missing*:
 ``valid`` False, corners kept at the last estimate (finite, never silently frozen as valid).
 A part missing for ``warn_frames`` frames in a row raises one ``occluded`` warning event; its
 return raises ``recovered``.
@@ -41,10 +44,18 @@ from models.geometry import (
 class WindowConfig:
     """Defaults, with the reason for each value."""
 
-    delay: int = 1  # frames of look-ahead (latency): 33 ms at 30 fps. On the synthetic capture
-    # eval (6 parts, 16 scenarios, RGB-D) delay 1 was as accurate as 2 (mean rotation error
-    # 2.7-8.6 deg against 3.2-8.4 deg); delay 0 was not (15-18 deg)
-    past: int = 4  # frames behind the emitted one: smooths LK jitter without lagging motion
+    delay: int = 0  # frames of look-ahead (latency; 33 ms each at 30 fps): none, the filter is
+    # causal. Measured by replaying the same measurements of the synthetic capture eval (36
+    # scenarios: 1/4/6 parts, hand/none, walk/fast/late, RGB-D/mono) through both: delay 0
+    # (past 3, predict 1) against the former delay 1 (past 4): mean rotation error 18.25 vs
+    # 18.26 deg, p95 34.4 vs 34.5, motion 19.3 vs 19.6 deg, centre 6.23 vs 6.28 cm, tracked
+    # 0.802 vs 0.803 (delay 0 used to be far worse only because its buffer was never trimmed)
+    past: int = 3  # frames behind the emitted one: smooths LK jitter without lagging motion
+    predict_frames: int = 1  # a part unmeasured at the emitted frame, with no later frame in
+    # the window (always so at delay 0), is predicted from the window's line for this many
+    # frames after its last measurement (brief track loss), then missing
+    predict_min_share: float = 1.0  # ... and only when at least 3 frames before it, all of
+    # them, fit the line (predicting from an inconsistent past made the boxes worse)
     rot_tol_deg: float = 8.0  # a frame further than this from the window's line is an outlier
     trans_tol_m: float = 0.02  # likewise for the translation
     extent_frames: int = 45  # face observations kept per face (1.5 s at 30 fps)
@@ -143,9 +154,17 @@ class SlidingWindow:
             out.append(est)
             events.extend(ev)
             self._emitted = self._frames[e][0]
-            while (n := self._next_index()) is not None and n > self.cfg.past:
-                self._frames.popleft()
+            self._trim()
         return out, events
+
+    def _trim(self) -> None:
+        """Forget frames more than ``past`` before the next frame to emit (with nothing left to
+        emit -- always so at ``delay`` 0 -- the next one is the frame still to come)."""
+        while True:
+            n = self._next_index()
+            if (len(self._frames) if n is None else n) <= self.cfg.past:
+                break
+            self._frames.popleft()
 
     def _next_index(self) -> int | None:
         """Index in the buffer of the oldest frame not yet emitted (None: all emitted)."""
@@ -212,9 +231,10 @@ class SlidingWindow:
                  if k < len(f[2]) and f[2][k] is not None and f[2][k].pose is not None]
         own = self._frames[e][2][k] if k < len(self._frames[e][2]) else None
         has_own = own is not None and own.pose is not None
-        before = any(i < e for i, _ in items)
+        before = [i for i, _ in items if i < e]
         after = any(i > e for i, _ in items)
-        if not has_own and not (before and after):
+        gap = self._frames[e][0] - self._frames[before[-1]][0] if before else None
+        if not has_own and not (before and (after or gap <= c.predict_frames)):
             return None, 0.0
         t = np.array([self._frames[i][0] - self._frames[e][0] for i, _ in items], float)
         poses = np.stack([m.pose for _, m in items])
@@ -251,8 +271,11 @@ class SlidingWindow:
         pose = make_transform(r, at_e[3:] * tr_tol)
         own_i = [i for i, _ in items].index(e) if has_own else None
         share = float(inl.mean())
+        if own_i is None and not after and (share < c.predict_min_share
+                                            or inl.sum() < 3):
+            return None, 0.0  # predicting from an inconsistent past: rather say missing
         if own_i is None:
-            cf = 0.5 * share * float(np.mean(q[inl]))  # interpolated across a brief loss
+            cf = 0.5 * share * float(np.mean(q[inl]))  # bridged (or predicted) over a brief loss
         else:
             cf = share * float(q[own_i] if inl[own_i] else 0.5 * np.mean(q[inl]))
         return pose, float(np.clip(cf, 0.0, 1.0))

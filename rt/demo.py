@@ -6,7 +6,8 @@ the live graph (capture -> track -> box -> generator -> publish, plus the record
 ``--seconds`` (default 15) in real time at 30 fps, prints the latency summary (the
 ``glass-to-skeleton`` line, or ``glass-to-boxes`` while no generator model exists), then
 turns the recording into ``preview.mp4``, ``boxes.npz``/``boxes.json`` and (with a
-generator) ``skeleton.bvh`` in ``--out``. The recording itself stays in
+generator) ``skeleton.bvh`` in ``--out``; the preview shows the camera view beside the
+generated skeleton in 3D (``--preview camera|skeleton|both``). The recording itself stays in
 ``OUT/recordings/demo-<time>`` (replay it with ``dancingbox process``) unless
 ``--discard-recording``.
 """
@@ -34,8 +35,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--occluder", action="store_true", help="a hand sweeps over the puppet")
     p.add_argument("--discard-recording", action="store_true",
                    help="delete the session recording after writing the outputs")
+    add_preview_argument(p)
     add_graph_arguments(p)
     p.set_defaults(seconds=15.0)
+
+
+def add_preview_argument(p: argparse.ArgumentParser) -> None:
+    """``--preview camera|skeleton|both`` (``demo`` and ``process``)."""
+    from rt.skeleton_view import PREVIEW_MODES
+
+    p.add_argument("--preview", choices=PREVIEW_MODES, default="both",
+                   help="what preview.mp4 shows: the camera view (masks, points, projected "
+                   "boxes), the generated skeleton in 3D over the ground grid, or both side "
+                   "by side (default both)")
 
 
 def scripted_clicks(scene) -> str:  # noqa: ANN001 - SyntheticScene
@@ -109,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
     rec = root / name
     read = ReadReport()
     written = render_session(recording_events(rec, read), out, camera=camera, names=names,
-                             fps=scene.fps)
+                             fps=scene.fps, preview_mode=args.preview,
+                             expect_skeleton=why is None, live=True)
     report["outputs"] = written
     report["recording"] = None if args.discard_recording else str(rec)
     print(f"wrote: preview {written.get('preview')} ({written.get('preview_frames', 0)} "

@@ -62,8 +62,8 @@ def add_graph_arguments(p: argparse.ArgumentParser) -> None:
                    "(msgpack schema v1, see README; --api alone: tcp://127.0.0.1:5599)")
     p.add_argument("--window-delay", type=int, default=None, metavar="FRAMES",
                    help="look-ahead of the capture's sliding box window in camera frames "
-                   "(default: capture.window's, 1 = 33 ms at 30 fps; 2 rejects more tracking "
-                   "spikes for 33 ms more; 0 cannot reject any)")
+                   "(default: capture.window's, 0: causal, boxes leave with their frame; "
+                   "each frame of look-ahead adds 33 ms at 30 fps)")
     from rt.web.launch import add_web_arguments
 
     add_web_arguments(p)  # --web [HOST:]PORT, --https [DIR]: the web preview (rt/web)
@@ -101,6 +101,10 @@ def publish_params(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+#: CPU priority of the recorder (``nice``): below the stages on the way to the skeleton.
+RECORD_NICE = 10
+
+
 def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
                     part_names: list[str], generator: bool, model_dir: str | None = None,
                     record: dict[str, Any] | None = None, bvh: str | None = None,
@@ -118,7 +122,9 @@ def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
                                   {"model_dir": model_dir} if model_dir else {}))
         stages.append(StageConfig("publish", "publish", {"bvh": bvh} if bvh else {}))
     if record is not None:
-        stages.append(StageConfig("record", "record", record))
+        # off the latency path: on a 2-core machine the recorder's JPEG encoding and writes
+        # take only the CPU time the capture -> skeleton stages leave (rt.runner, ``nice``)
+        stages.append(StageConfig("record", "record", {"nice": RECORD_NICE, **record}))
     return stages
 
 

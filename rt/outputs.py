@@ -7,7 +7,8 @@
   as lists (plus ``fps``).
 * :func:`write_skeleton_bvh`: SkeletonFrames -> BVH via :func:`models.bvh.write_bvh`.
 * :class:`PreviewWriter`: frames with masks, tracks and projected boxes drawn
-  (:mod:`capture.draw`), written with ``cv2.VideoWriter`` (mp4v).
+  (:mod:`capture.draw`) beside the generated skeleton in 3D (:mod:`rt.skeleton_view`),
+  written with ``cv2.VideoWriter`` (mp4v).
 """
 
 from __future__ import annotations
@@ -70,20 +71,32 @@ def write_skeleton_bvh(path: str | Path, frames: Sequence[SkeletonFrame], fps: f
 
 class PreviewWriter:
     """Annotated frames -> a video file. camera: (CameraIntrinsics, world_from_camera) used to
-    project the boxes (boxes are skipped when it is unknown)."""
+    project the boxes (boxes are skipped when it is unknown). ``mode`` (``--preview``):
+    ``camera`` (the camera view: masks, tracks, projected boxes), ``skeleton`` (the generated
+    skeleton in 3D over the ground grid, :mod:`rt.skeleton_view`) or ``both`` side by side;
+    every frame gets a status line under the views (``status``)."""
 
     def __init__(self, path: str | Path, fps: float, camera=None,  # noqa: ANN001
-                 names: Sequence[str] = ()) -> None:
+                 names: Sequence[str] = (), mode: str = "camera") -> None:
+        from rt.skeleton_view import PREVIEW_MODES
+
+        if mode not in PREVIEW_MODES:
+            raise ValueError(f"preview mode {mode!r}: expected one of {PREVIEW_MODES}")
         self.path = Path(path)
         self.fps = fps
         self.camera = camera
         self.names = list(names)
+        self.mode = mode
+        self.draw_input_boxes = False  # puppet-scale boxes beside a human-scale skeleton confuse
+        self.view = None
         self.writer = None
         self.frames = 0
+        self.last: np.ndarray | None = None
 
-    def add(self, image: np.ndarray, masks: PartMasks | None = None,
-            tracks: PointTracks | None = None, boxes: BoxFrame | None = None,
-            caption: str = "") -> None:
+    def camera_view(self, image: np.ndarray, masks: PartMasks | None = None,
+                    tracks: PointTracks | None = None, boxes: BoxFrame | None = None,
+                    caption: str = "") -> np.ndarray:
+        """The camera frame with masks, tracked points, projected boxes and ``caption``."""
         import cv2
 
         from capture.draw import draw_boxes, draw_tracks, overlay_masks
@@ -102,6 +115,38 @@ class PreviewWriter:
         if caption:
             cv2.putText(out, caption, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255),
                         1, cv2.LINE_AA)
+        return out
+
+    def skeleton_view(self, height: int, skeleton: SkeletonFrame | None,
+                      boxes: BoxFrame | None = None, caption: str = "") -> np.ndarray:
+        """The generated skeleton in 3D, ``height`` px; ``boxes`` (the generator's input, in
+        the puppet's own scale) are drawn too when given."""
+        from rt.skeleton_view import SkeletonView
+
+        if self.view is None or self.view.height != height:
+            self.view = SkeletonView(height, height)
+        pos = None if skeleton is None else skeleton.positions
+        if boxes is None:
+            return self.view.render(pos, caption=caption)
+        return self.view.render(pos, boxes=boxes.corners, box_valid=boxes.valid,
+                                box_parts=[int(p) for p in boxes.part_ids], caption=caption)
+
+    def add(self, image: np.ndarray, masks: PartMasks | None = None,
+            tracks: PointTracks | None = None, boxes: BoxFrame | None = None,
+            caption: str = "", *, skeleton: SkeletonFrame | None = None,
+            skeleton_boxes: BoxFrame | None = None, status: str = "",
+            repeat: int = 1) -> None:
+        """Write one preview frame (``repeat`` times: frames the recording lost are held)."""
+        import cv2
+
+        from rt.skeleton_view import side_by_side
+
+        cam = self.camera_view(image, masks, tracks, boxes, caption) \
+            if self.mode in ("camera", "both") else None
+        skel = self.skeleton_view(image.shape[0], skeleton, skeleton_boxes
+                                  if self.draw_input_boxes else None) \
+            if self.mode in ("skeleton", "both") else None
+        out = side_by_side(cam, skel, status)
         if self.writer is None:
             h, w = out.shape[:2]
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -109,8 +154,10 @@ class PreviewWriter:
                                           self.fps, (w, h))
             if not self.writer.isOpened():
                 raise OSError(f"cannot write video {self.path} (no mp4v encoder?)")
-        self.writer.write(out)
-        self.frames += 1
+        for _ in range(max(1, int(repeat))):
+            self.writer.write(out)
+            self.frames += 1
+        self.last = out
 
     def close(self) -> None:
         if self.writer is not None:

@@ -29,6 +29,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rgbd", action="store_true", help="the input is a dancingbox-rgbd folder")
     p.add_argument("--no-depth", action="store_true", help="ignore depth (monocular)")
     p.add_argument("--no-preview", action="store_true", help="do not write preview.mp4")
+    from capture.calibration import add_intrinsics_argument
+
+    add_intrinsics_argument(p)
+    from rt.demo import add_preview_argument
+
+    add_preview_argument(p)
     p.add_argument("--model-dir", default=None,
                    help="generator model folder (default models/weights/generator)")
 
@@ -52,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     from rt.control import CommandError, clicks_to_messages
     from rt.offline import ReplayStats, render_session, replay, source_frames
     from rt.recording import RecordingError, is_recording, read_recording
-    from rt.sources import SourceConfigError, build_source, known_camera
+    from rt.sources import SourceConfigError, build_source, intrinsics_camera, known_camera
     from rt.stages.generator_stage import availability
 
     src = Path(args.input)
@@ -72,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
             params = {"source": "rgbd" if args.rgbd else "file", "path": str(src)}
             camera = known_camera(params)
             frames = source_frames(params, depth=not args.no_depth)
+        camera = intrinsics_camera(args.intrinsics, camera)
         if not clicks:
             raise CommandError("no clicks: give --clicks 'name:x,y ...' (pixels of frame 0)")
         if not is_recording(src):
@@ -79,13 +86,20 @@ def run(args: argparse.Namespace) -> int:
     except (PromptError, CommandError, SourceConfigError, RecordingError) as e:
         print(f"dancingbox process: {e}", file=sys.stderr)
         return 2
+    from capture.stability import StabilityReport
+
     why = availability(args.model_dir)
     stats = ReplayStats()
+    stability = StabilityReport(names)  # issue 17: the masks' stability report
     events = replay(frames, clicks, camera=camera, part_names=names, generator=why is None,
                     model_dir=args.model_dir, use_depth=not args.no_depth, stats=stats)
-    written = render_session(events, args.out, camera=camera, names=names, fps=fps,
-                             preview=not args.no_preview)
-    report = {**stats.to_json(), "outputs": written,
+    written = render_session(stability.tap(events), args.out, camera=camera, names=names, fps=fps,
+                             preview=not args.no_preview, preview_mode=args.preview,
+                             expect_skeleton=why is None)
+    track_ms = stats.proc_ms.get("track", [])
+    report = {**stats.to_json(),
+              **stability.to_json(sorted(track_ms)[len(track_ms) // 2] if track_ms else None),
+              "outputs": written,
               "generator": "ok" if why is None else f"unavailable: {why}"}
     print(f"processed {stats.frames} frames in {stats.seconds:.1f} s "
           f"({report['fps']:.1f} fps); boxes: {written['box_frames']} frames at 20 fps"

@@ -286,6 +286,7 @@ class StageProcess:
 
     def run(self) -> int:
         spec = self.spec
+        _lower_priority(spec.params.get("nice"), spec.name)
         self._open_sockets()
         ctx = WorkerContext(spec.name, dict(spec.params))
         try:
@@ -347,6 +348,21 @@ class StageProcess:
             if time.monotonic() >= next_report:
                 next_report = time.monotonic() + self.spec.report_s
                 self.report()
+
+
+def _lower_priority(nice: Any, stage: str) -> None:
+    """Stage param ``nice`` (0-19): run this stage at a lower CPU priority, so that on a
+    small machine it takes only the time the latency path leaves (the recorder: its JPEG
+    encoding and disk writes must not delay the frames on their way to the skeleton)."""
+    if not nice:
+        return
+    try:
+        n = int(nice)
+        if not 0 < n < 20:
+            raise ValueError(f"expected 1 to 19, got {n}")
+        os.nice(n)
+    except (ValueError, TypeError, OSError) as e:
+        log.warning("stage %s: nice %r not applied: %s", stage, nice, e)
 
 
 def main(argv: list[str] | None = None) -> int:

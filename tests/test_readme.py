@@ -32,3 +32,24 @@ def test_pyproject_pins_torch_exactly() -> None:
     py = (ROOT / "pyproject.toml").read_text()
     assert '"torch==2.13.0"' in py
     assert re.search(r'"torch[<>~]', py) is None
+
+
+def test_readme_test_command_installs_the_browser_test_packages() -> None:
+    """A fresh machine has no chromium: the README's own command installs it (issue 18)."""
+    import os
+
+    test_cmd = _setup_commands()[1]
+    first = test_cmd.split("&&")[0].strip()
+    assert first == ".ci/system-deps", test_cmd
+    script = ROOT / ".ci" / "system-deps"
+    assert os.access(script, os.X_OK)
+    text = script.read_text()
+    for needed in ("chromium", "chromium-driver", "command -v chromedriver", "apt-get install"):
+        assert needed in text, needed
+
+
+def test_plotting_dependency_is_in_the_base_install() -> None:
+    """Every command plots on the plain install (``pip install -e .``, issue 18)."""
+    py = (ROOT / "pyproject.toml").read_text()
+    base = py.split("dependencies = [", 1)[1].split("]", 1)[0]
+    assert '"matplotlib' in base

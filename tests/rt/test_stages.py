@@ -86,10 +86,11 @@ def test_track_stage_clicks_before_frame_zero_give_boxes(scene, clicks_text) -> 
     masks = [m for s, m in outs if s == "masks"]
     tracks = [m for s, m in outs if s == "tracks"]
     assert len(tracks) == 8 and len(masks) == 8
-    assert [b.frame_id for b in boxes] == list(range(0, 7))  # window delay 1
+    # the causal window (delay 0): every frame's boxes leave with the frame itself
+    assert [b.frame_id for b in boxes] == list(range(0, 8))
     b = boxes[-1]
     assert isinstance(b, BoxFrame) and list(b.part_ids) == list(range(scene.num_parts))
-    assert b.stamps[0][0] == "capture" and b.capture_ns == 10**9 + 6 * 33_333_333
+    assert b.stamps[0][0] == "capture" and b.capture_ns == 10**9 + 7 * 33_333_333
     gt = scene.render(b.frame_id).gt.corners
     err = np.linalg.norm(b.corners[b.valid].mean(1) - gt[b.valid].mean(1), axis=1)
     assert b.valid.sum() >= scene.num_parts // 2 and np.median(err) < 0.05
