@@ -59,6 +59,20 @@ from models.geometry import (
 _SYMMETRIES = box_symmetries()
 
 
+def label_stats(labels: np.ndarray, n_parts: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel count (K,) and centroid (K, 2) px of every part of a label image (H, W) uint8
+    (label k + 1 = part k), in one pass (NaN centroids for empty parts)."""
+    h, w = labels.shape
+    flat = labels.ravel()
+    n = np.bincount(flat, minlength=n_parts + 1)[1:n_parts + 1].astype(np.float64)
+    xs = np.bincount(flat, weights=np.tile(np.arange(w, dtype=np.float64), h),
+                     minlength=n_parts + 1)[1:n_parts + 1]
+    ys = np.bincount(flat, weights=np.repeat(np.arange(h, dtype=np.float64), w),
+                     minlength=n_parts + 1)[1:n_parts + 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return n, np.stack([xs / n, ys / n], axis=1)
+
+
 @dataclass
 class FitConfig:
     """Defaults, with the reason for each value."""
@@ -121,6 +135,7 @@ class PartFitter:
         self.frame_no = 0
         self._mask_offset: dict[int, np.ndarray] = {}  # part -> box centre px - mask centroid
         self._lock_ok: dict[int, bool] = {}  # part -> its last silhouette lock fitted
+        self._stats: tuple[np.ndarray, np.ndarray] | None = None  # this frame's label_stats
         self.fresh: list[bool] = []  # per part: pose measured in the last frame
         self.confident: list[bool] = []  # ... with quality >= outline_quality
         self.low_confidence: list[bool] = []  # ... resting on the relief guess or the mask only
@@ -293,6 +308,7 @@ class PartFitter:
                     depth: np.ndarray | None) -> list[Measurement | None]:
         """Measure every part this frame (module docstring) and remember how it went."""
         self.frame_no += 1
+        self._stats = label_stats(labels, len(self.parts))
         self.rebased = [False] * len(self.parts)
         self.low_confidence = [False] * len(self.parts)
         meas = [None if box is None else self.measure(k, box, tracker, labels, depth)
@@ -323,6 +339,7 @@ class PartFitter:
         # a followed part's pose is stale: its next PnP pose is not gated against it
         self.fresh = [m is not None and m.n_points > 0 for m in meas]
         self.confident = [m is not None and m.quality >= self.cfg.outline_quality for m in meas]
+        self._stats = None  # this frame's only
         return meas
 
     def measure(self, k: int, box: PartBox, tracker: LKTracker, labels: np.ndarray,
@@ -330,7 +347,8 @@ class PartFitter:
         """Part k's pose this frame, or None (module docstring). Updates box.world_from_part
         and drops the tracks the fit rejects."""
         c = self.cfg.boxes
-        area = int(np.count_nonzero(labels == k + 1))
+        area = (int(self._stats[0][k]) if self._stats is not None and k < len(self._stats[0])
+                else int(np.count_nonzero(labels == k + 1)))
         if self._areas[k] and area < self.cfg.min_visible * float(np.median(self._areas[k])):
             return None  # a sliver of the part cannot fix its 3D pose: missing, not guessed
         idx = np.flatnonzero((tracker.part == k) & np.isfinite(tracker.anchor[:, 0]))
@@ -574,33 +592,35 @@ class PartFitter:
 
     def _remember_offset(self, k: int, labels: np.ndarray) -> None:
         """Remember where part k's box centre projects relative to its mask centroid."""
-        ys, xs = np.nonzero(labels == k + 1)
+        n, centroids = self._stats if self._stats is not None else label_stats(
+            labels, len(self.parts))
         box = self.parts[k]
-        if not len(xs) or box is None:
+        if n[k] == 0 or box is None:
             return
+        centroid = centroids[k]
         cam = (invert_transform(self.world_from_camera) @ box.world_from_part
                @ np.append((box.lo + box.hi) / 2, 1.0))[:3]
         if cam[2] > 0.05:
-            self._mask_offset[k] = project_points(self.intr.matrix, cam) - [xs.mean(), ys.mean()]
+            self._mask_offset[k] = project_points(self.intr.matrix, cam) - centroid
 
     def _follow(self, k: int, box: PartBox, tracker: LKTracker,
                 labels: np.ndarray) -> Measurement | None:
         """Part k without a PnP pose but with a visible mask: keep its orientation and move
         its box centre along the mask centroid's ray at its depth (low confidence); None when
         the mask is too small or jumps further than max_step_m."""
-        mask = labels == k + 1
-        n = int(np.count_nonzero(mask))
+        counts, centroids = self._stats if self._stats is not None else label_stats(
+            labels, len(self.parts))
+        n = int(counts[k])
         usual = float(np.median(self._areas[k])) if self._areas[k] else 0.0
         if n < self.cfg.follow_min_px or n < self.cfg.min_visible * usual:
             return None
-        ys, xs = np.nonzero(mask)
         cam_from_world = invert_transform(self.world_from_camera)
         mid = np.append((box.lo + box.hi) / 2, 1.0)
         cam_mid = (cam_from_world @ box.world_from_part @ mid)[:3]
         if cam_mid[2] <= 0.05:
             return None
         # the box centre's image offset from the mask centroid is kept from its last PnP frame
-        centroid = np.array([xs.mean(), ys.mean()])
+        centroid = centroids[k]
         offset = self._mask_offset.get(k)
         target = centroid + (offset if offset is not None
                              else project_points(self.intr.matrix, cam_mid) - centroid)

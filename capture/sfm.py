@@ -202,12 +202,11 @@ class PartStructure:
 
     def span_deg(self) -> float:
         """Largest rotation (degrees) between two keyframes: the structure's parallax."""
-        rs = [kf.camera_from_part[:3, :3] for kf in self.keyframes]
-        best = 0.0
-        for i in range(len(rs)):
-            for j in range(i + 1, len(rs)):
-                best = max(best, _angle_deg(rs[i], rs[j]))
-        return best
+        if len(self.keyframes) < 2:
+            return 0.0
+        r = np.stack([kf.camera_from_part[:3, :3] for kf in self.keyframes])  # (F, 3, 3)
+        tr = np.einsum("aji,bji->ab", r, r)  # trace(R_a^T R_b): the smallest, the widest pair
+        return float(np.degrees(np.arccos(np.clip((tr.min() - 1) / 2, -1.0, 1.0))))
 
     @property
     def confident(self) -> bool:

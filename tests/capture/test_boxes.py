@@ -266,3 +266,21 @@ def test_monocular_part_without_tracks_is_followed_by_its_mask() -> None:
     assert abs(after[2] - before[2]) < 1e-9
     assert _angle(m.pose[:3, :3], start[:3, :3]) < 1e-9
     assert fitter.measure_all(tracker, np.zeros_like(labels), None)[0] is None  # gone: missing
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), parts=st.integers(1, 8))
+def test_label_stats_match_pixel_lists(seed: int, parts: int) -> None:
+    from capture.fitting import label_stats
+
+    rng = np.random.default_rng(seed)
+    labels = rng.integers(0, parts + 1, (37, 53)).astype(np.uint8)
+    labels[labels == parts] = 0 if rng.random() < 0.5 else parts  # sometimes a part is empty
+    n, centroid = label_stats(labels, parts)
+    for k in range(parts):
+        ys, xs = np.nonzero(labels == k + 1)
+        assert n[k] == len(xs)
+        if len(xs):
+            assert np.allclose(centroid[k], [xs.mean(), ys.mean()])
+        else:
+            assert np.isnan(centroid[k]).all()
