@@ -157,18 +157,19 @@ def photo_texture(seed: int, h: int, w: int) -> np.ndarray:
         small = rng.normal(0.0, 1.0, size=(cells, max(2, cells * w // h), 3)).astype(np.float32)
         img += cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC) * (40.0 / octave)
     img += np.array(rng.uniform(70, 150, size=3), np.float32)
-    n_shapes = max(40, h * w // 2500)
+    n_shapes = max(40, h * w // 600)
     for _ in range(n_shapes):
         u = rng.uniform()
         if u < 0.15:
             colour = np.array(PLUSH_BGR, np.float64) * rng.uniform(0.8, 1.1)  # look-alikes
         elif u < 0.3:
             colour = np.array(SKIN_BGR, np.float64) * rng.uniform(0.8, 1.1)
-        else:
+        else:  # real scenes are mostly muted, with some saturated prints
             colour = rng.uniform(0, 255, size=3)
+            colour = colour + rng.uniform(0.0, 0.7) * (colour.mean() - colour)
         c = tuple(float(v) for v in np.clip(colour, 0, 255))
         x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
-        s = int(rng.integers(6, max(8, min(h, w) // 6)))
+        s = int(min(h, w) * 0.1 * rng.uniform(0.05, 1.0) ** 2) + 3  # many small, few large
         kind = rng.integers(0, 3)
         if kind == 0:
             cv2.ellipse(img, (x, y), (s, int(s * rng.uniform(0.3, 1.0))),
@@ -179,6 +180,8 @@ def photo_texture(seed: int, h: int, w: int) -> np.ndarray:
         else:
             end = (x + int(rng.integers(-3 * s, 3 * s)), y + int(rng.integers(-3 * s, 3 * s)))
             cv2.line(img, (x, y), end, c, int(rng.integers(2, 7)), cv2.LINE_AA)
-    img = cv2.GaussianBlur(img, (0, 0), 0.8)
-    img += rng.normal(0.0, 3.0, size=(h, w, 1)).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), 1.0)
+    light = 0.75 + 0.35 * cv2.resize(rng.uniform(0, 1, size=(3, 4)).astype(np.float32), (w, h),
+                                     interpolation=cv2.INTER_CUBIC)  # uneven lighting
+    img = img * light[..., None] + rng.normal(0.0, 3.0, size=(h, w, 1)).astype(np.float32)
     return np.clip(img, 0, 255).astype(np.uint8)

@@ -59,6 +59,10 @@ class AppearanceConfig:
     fg_anchor: float = 0.5  # share of each update that is the prompt-time model (no drift onto
     # look-alike background a leak brought in)
     reacquire_px: int = 10  # work px around a vanished part's last region to look for it
+    seed_core_px: int = 0  # work px: a same-coloured part's prompt region eroded by this is a
+    # sure marker (0: off; on the teddy it kept every part tracked, on the synthetic 6-part
+    # scene it doubled the box rotation error, 2.8 -> 6.9 deg) ...
+    seed_core_reach: int = 6  # ... within this many seed radii of its clicks
     seed_disks: bool = False  # click markers are disks (seed_radius) within the part's region
     neg_weight: float = 0.3  # share of the background model kept on the negative clicks' colours
     min_support: float = 1e-4  # colour density below which a part has never seen that colour
@@ -66,6 +70,13 @@ class AppearanceConfig:
     roi_margin: float = 0.3  # of the masks' box size: room for one frame of motion and growth
     roi_min_px: int = 24  # px, the margin's floor (small or thin objects)
     prompt_grow: float = 0.15  # of the image's long side around the clicks on a prompt
+    majority: bool = True  # 3x3 majority vote on the flow-warped labels
+    keep_flow_parts: bool = True  # between parts, the flow's label stands without evidence
+    evidence: float = 2.0  # ... evidence: a colour this many times likelier for the new part
+    lost_area: float = 0.3  # of its prompt-time area: a part this small may have been swallowed
+    swell_area: float = 1.3  # ... by a neighbour grown past this x its prompt-time area
+    rebalance_min: float = 0.3  # of its shadow: what it must get back to be re-attached
+    shadow_area: float = 0.6  # of its prompt-time area: a part this visible refreshes its shadow
     geodesic_split: bool = False  # prompt: where same-coloured parts' regions overlap, split
     # them by geodesic distance to their clicks (else by the watershed's image gradients). Off
     # by default: on the synthetic 6-part eval it cost mask IoU (0.787 -> 0.776) and box
@@ -114,6 +125,17 @@ def geodesic_labels(seed: np.ndarray, mask: np.ndarray, max_iter: int = 1000) ->
     return lab
 
 
+def _majority(lab: np.ndarray) -> np.ndarray:
+    """3x3 majority label of lab (h, w) uint8 (ties keep the pixel's own): single-pixel label
+    noise of a nearest-neighbour warp, which would otherwise pile up frame after frame."""
+    ids = np.unique(lab)
+    if len(ids) < 2:
+        return lab
+    votes = np.stack([cv2.boxFilter((lab == v).astype(np.float32), -1, (3, 3), normalize=False)
+                      + 0.5 * (lab == v) for v in ids])
+    return ids[np.argmax(votes, axis=0)].astype(np.uint8)
+
+
 class AppearanceSegmenter:
     """Classical real-time segmenter (module docstring); :class:`capture.segmentation.Segmenter`.
 
@@ -132,6 +154,10 @@ class AppearanceSegmenter:
         self.gray: np.ndarray | None = None  # (H, W) uint8 previous frame
         self.last_region: dict[int, np.ndarray] = {}  # part -> last non-empty (H, W) bool mask
         self.recovery = PartRecovery()  # first-frame features of each part (recovery.py)
+        self.area0: dict[int, int] = {}  # part -> mask pixels at its prompt (full resolution)
+        self.shadow: dict[int, np.ndarray] = {}  # part -> its last well-visible mask, moved on
+        # by the flow every frame (where a part another one swallowed should be)
+        self._maps: tuple[np.ndarray, np.ndarray] | None = None  # this frame's flow lookup
         self.dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
         self._k3 = np.ones((3, 3), np.uint8)
 
@@ -158,7 +184,10 @@ class AppearanceSegmenter:
         if s >= 1:
             return np.ascontiguousarray(c)
         size = (max(8, round((x1 - x0) * s)), max(8, round((y1 - y0) * s)))
-        return cv2.resize(c, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
+        # labels: centre-aligned nearest (OpenCV's INTER_NEAREST is biased by half a pixel, and
+        # a crop/resize round trip every frame would walk every border that way)
+        return cv2.resize(c, size, interpolation=cv2.INTER_NEAREST_EXACT if nearest
+                          else cv2.INTER_AREA)
 
     def _prepare(self, image: np.ndarray, roi: tuple[int, int, int, int]
                  ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -185,8 +214,10 @@ class AppearanceSegmenter:
         flow = self.dis.calc(np.ascontiguousarray(gray_small), np.ascontiguousarray(prev), None)
         h, w = gray_small.shape
         gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-        return cv2.remap(lab, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_NEAREST,
-                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        self._maps = (gx + flow[..., 0], gy + flow[..., 1])
+        out = cv2.remap(lab, *self._maps, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                        borderValue=0)
+        return _majority(out) if self.cfg.majority else out
 
     def _finish(self, image: np.ndarray, small: np.ndarray, markers: np.ndarray,
                 idx: np.ndarray, roi: tuple[int, int, int, int], learn_fg: float,
@@ -205,7 +236,8 @@ class AppearanceSegmenter:
         h, w = image.shape[:2]
         x0, y0, x1, y1 = roi
         full = np.zeros((h, w), np.uint8)
-        full[y0:y1, x0:x1] = cv2.resize(lab, (x1 - x0, y1 - y0), interpolation=cv2.INTER_NEAREST)
+        full[y0:y1, x0:x1] = cv2.resize(lab, (x1 - x0, y1 - y0),
+                                        interpolation=cv2.INTER_NEAREST_EXACT)
         self.labels = full
         self.gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         for k in self.fg:
@@ -247,7 +279,8 @@ class AppearanceSegmenter:
     # ------------------------------------------------------------------ prompting
 
     def _seed_region(self, small: np.ndarray, idx: np.ndarray, pts: np.ndarray,
-                     border_hist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                     border_hist: np.ndarray, image_px: float | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
         """Region around clicks pts (M, 2) work px -> ((h, w) bool region, colour density)."""
         h, w = idx.shape
         r = max(2, round(self.cfg.seed_radius * max(h, w)))
@@ -271,9 +304,11 @@ class AppearanceSegmenter:
         ids = {int(comp[int(np.clip(round(y), 0, h - 1)), int(np.clip(round(x), 0, w - 1))])
                for x, y in pts}
         region = np.isin(comp, [i for i in ids if i > 0])
-        if region.mean() > self.cfg.max_fill_frac:  # leaked into a same-coloured background
+        # image_px: the whole image's area in work px (the crop may be a small part of it)
+        limit = self.cfg.max_fill_frac * (image_px or region.size)
+        if region.sum() > limit:  # leaked into a same-coloured background
             region = (flood[1:-1, 1:-1] > 0) | (disk > 0)
-            if region.mean() > self.cfg.max_fill_frac:
+            if region.sum() > limit:
                 region = disk > 0
         return region, fg
 
@@ -288,6 +323,7 @@ class AppearanceSegmenter:
                           p[:, 0].max() + grow, p[:, 1].max() + grow))
         roi = self._roi((h_full, w_full), boxes)
         s, small, idx, gray, warped = self._prepare(image, roi)
+        image_px = h_full * w_full * s * s
         h, w = idx.shape
         b = max(2, round(0.05 * max(h, w)))
         border = np.ones((h, w), bool)
@@ -311,15 +347,17 @@ class AppearanceSegmenter:
             neg_pts = (np.asarray(background, np.float64).reshape(-1, 2) - roi[:2]) * s
             for x, y in neg_pts:
                 cv2.circle(neg, (round(x), round(y)), r_seed, 1, -1)
-            neg_region, neg_hist = self._seed_region(small, idx, neg_pts, border_hist)
+            neg_region, neg_hist = self._seed_region(small, idx, neg_pts, border_hist, image_px)
             self.neg = neg_hist
-        seeded = {k: self._seed_region(small, idx, p, border_hist) for k, p in clicks.items()}
+        seeded = {k: self._seed_region(small, idx, p, border_hist, image_px)
+                  for k, p in clicks.items()}
         regions = {}
         gy, gx = np.mgrid[0:h, 0:w]
 
         def overlap(a: np.ndarray, b: np.ndarray) -> float:  # Bhattacharyya coefficient
             return float(np.sum(np.sqrt(a * b)))
 
+        shared: set[int] = set()  # parts whose colour another part shares
         for k, p in clicks.items():
             region, fg = seeded[k]
             region &= neg == 0
@@ -334,6 +372,7 @@ class AppearanceSegmenter:
                 else:
                     region &= ~neg_region
             if near:
+                shared.add(k)
                 q = np.concatenate(near)
                 d_own = np.min(np.hypot(gx[..., None] - p[:, 0], gy[..., None] - p[:, 1]), -1)
                 d_oth = np.min(np.hypot(gx[..., None] - q[:, 0], gy[..., None] - q[:, 1]), -1)
@@ -353,6 +392,19 @@ class AppearanceSegmenter:
                 cv2.circle(markers, (round(x), round(y)), 2, k + 1, -1)
             if self.cfg.seed_disks:
                 markers[core] = k + 1
+            if self.cfg.seed_core_px > 0 and k in shared:
+                # parts of one colour (a plush): the interior of each one's share of the
+                # colour region is that part for sure, the watershed only places the borders
+                # (from dots alone, the flood between same-coloured parts goes anywhere)
+                inner = cv2.erode(regions[k].astype(np.uint8), self._k3,
+                                  iterations=self.cfg.seed_core_px) > 0
+                for j, other in regions.items():  # only where no other part's region reaches
+                    if j != k:
+                        inner &= ~other
+                near = np.zeros((h, w), np.uint8)  # and near the clicks (a region can leak)
+                for x, y in p:
+                    cv2.circle(near, (round(x), round(y)), self.cfg.seed_core_reach * r_seed, 1, -1)
+                markers[inner & (near > 0) & (markers == 0)] = k + 1
         self.bg = None  # re-learnt from this frame's background
 
         def split(lab: np.ndarray) -> np.ndarray:
@@ -380,6 +432,10 @@ class AppearanceSegmenter:
         labels = self._finish(image, small, markers, idx, roi, learn_fg=0.0,
                               split=split if self.cfg.geodesic_split else None)
         self.recovery.remember(self.gray, labels, sorted(seeds))
+        areas = np.bincount(labels.ravel(), minlength=max(self.fg) + 2)
+        for k in seeds:
+            self.area0[k] = int(areas[k + 1])
+            self.shadow[k] = labels == k + 1
         return labels
 
     # ------------------------------------------------------------------ tracking frames
@@ -404,8 +460,10 @@ class AppearanceSegmenter:
             for m in found.values():
                 boxes += self._label_boxes(m)
         roi = self._roi(image.shape[:2], boxes)
+        self._maps = None
         s, small, idx, gray, warped = self._prepare(image, roi)
         h, w = idx.shape
+        shadows = self._move_shadows(roi, s, (h, w))
         markers = np.zeros((h, w), np.int32)
         union = warped > 0
         parts = sorted(self.fg)
@@ -471,4 +529,79 @@ class AppearanceSegmenter:
         if limit and len(limit) == len(parts):  # every part has a box: nothing beyond them all
             outside = ~np.logical_or.reduce(list(limit.values()))
         markers[(far | (best < c.bg_ratio) | new_bg | outside) & (markers == 0)] = _BG
-        return self._finish(image, small, markers, idx, roi, learn_fg=c.fg_rate, best=best)
+        def rebalance(lab: np.ndarray) -> np.ndarray:
+            if c.keep_flow_parts:
+                # a part takes a pixel the flow gives to another part only on evidence: its
+                # colour clearly likelier there than the other's (same-coloured parts never)
+                moved = (warped > 0) & (lab > 0) & (lab != warped)
+                if moved.any():
+                    ys, xs = np.nonzero(moved)
+                    row = {k: i for i, k in enumerate(parts)}
+                    new = np.array([row[int(v) - 1] for v in lab[ys, xs]]) if len(ys) else []
+                    old = np.array([row[int(v) - 1] for v in warped[ys, xs]])
+                    p_new, p_old = post[new, ys, xs], post[old, ys, xs]
+                    back = ~((p_new > c.grow_post) & (p_new > c.evidence * p_old))
+                    lab = lab.copy()
+                    lab[ys[back], xs[back]] = warped[ys[back], xs[back]]
+            return self._rebalance(lab, shadows, s, ratio, parts)
+
+        labels = self._finish(image, small, markers, idx, roi, learn_fg=c.fg_rate, best=best,
+                              split=rebalance)
+        self._keep_shadows(labels, roi, s, shadows)
+        return labels
+
+    # ------------------------------------------------------------------ swallowed parts
+
+    def _move_shadows(self, roi: tuple[int, int, int, int], s: float, shape: tuple[int, int]
+                      ) -> dict[int, np.ndarray]:
+        """Each part's shadow (its last well-visible mask) moved into this frame's crop by the
+        flow. -> part -> (h, w) bool."""
+        out = {}
+        for k, m in self.shadow.items():
+            sm = self._crop(m.astype(np.uint8), roi, s, nearest=True)
+            if sm.shape != shape:
+                continue
+            if self._maps is not None:
+                sm = cv2.remap(sm, *self._maps, cv2.INTER_NEAREST,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            out[k] = sm > 0
+        return out
+
+    def _rebalance(self, lab: np.ndarray, shadows: dict[int, np.ndarray], s: float,
+                   ratio: np.ndarray, parts: list[int]) -> np.ndarray:
+        """A part that (nearly) vanished while a neighbour swelled was swallowed by it (parts
+        of one colour, a limb swinging faster than the flow follows): it takes back the
+        pixels of its shadow that the swollen neighbour holds, and unclaimed pixels of its
+        shadow whose colour says "this part". lab: (h, w) uint8 work labels."""
+        c = self.cfg
+        areas = np.bincount(lab.ravel(), minlength=max(parts) + 2) / (s * s)
+        lost = [k for k in parts if k in shadows
+                and areas[k + 1] < c.lost_area * max(self.area0.get(k, 0), 1)]
+        if not lost:
+            return lab
+        swollen = [j for j in parts
+                   if areas[j + 1] > c.swell_area * max(self.area0.get(j, 0), 1)]
+        out = lab.copy()
+        for k in lost:
+            g = shadows[k]
+            take = g & np.isin(lab, [j + 1 for j in swollen if j != k])
+            take |= g & (lab == 0) & (ratio[parts.index(k)] > c.fg_ratio)
+            if take.sum() >= c.rebalance_min * max(int(g.sum()), 1):
+                out[take] = k + 1
+        return out
+
+    def _keep_shadows(self, labels: np.ndarray, roi: tuple[int, int, int, int], s: float,
+                      shadows: dict[int, np.ndarray]) -> None:
+        """A part showing at least ``shadow_area`` of its prompt-time area refreshes its shadow;
+        the others keep the moved one."""
+        areas = np.bincount(labels.ravel(), minlength=max(self.fg) + 2)
+        h, w = labels.shape
+        x0, y0, x1, y1 = roi
+        for k in self.fg:
+            if areas[k + 1] >= self.cfg.shadow_area * max(self.area0.get(k, 0), 1):
+                self.shadow[k] = labels == k + 1
+            elif k in shadows:
+                full = np.zeros((h, w), bool)
+                full[y0:y1, x0:x1] = cv2.resize(shadows[k].astype(np.uint8), (x1 - x0, y1 - y0),
+                                                interpolation=cv2.INTER_NEAREST_EXACT) > 0
+                self.shadow[k] = full

@@ -24,7 +24,7 @@ class RecoveryConfig:
     """Defaults, with the reason for each value."""
 
     features: int = 400  # ORB keypoints per part at the prompt
-    search_features: int = 1500  # ORB keypoints per search (in the window around the object)
+    search_features: int = 600  # ORB keypoints per search (in the window around the object)
     ratio: float = 0.8  # Lowe's ratio test on the two nearest descriptors
     ransac_px: float = 4.0  # reprojection threshold of the similarity fit
     min_inliers: int = 8  # fewer agreeing matches is chance (plush fur matches anywhere)

@@ -149,7 +149,12 @@ def test_capture_show_and_eval_commands(tmp_path, capsys) -> None:  # noqa: ANN0
     cx, cy = scene.centre(0)
     out = tmp_path / "show"
     assert main(["capture", "show", str(video), "--clicks", f"card:{cx},{cy}",
-                 "--out", str(out), "--strip", "3"]) == 0
+                 "--out", str(out), "--strip", "3", "--json", str(tmp_path / "st.json")]) == 0
+    stab = json.loads((tmp_path / "st.json").read_text())
+    (card,) = stab["parts"]
+    assert card["name"] == "card" and card["tracked_frac"] == 1.0 and card["lost_frames"] == 0
+    assert 0 < card["area_ratio_min"] <= card["area_ratio_max"] and 0 <= card["leak_frac"] <= 1
+    assert stab["ms_per_frame"] > 0 and stab["frames"] == 12
     strip = cv2.imread(str(out) + "_strip.png")
     assert strip is not None and strip.shape[1] > 3 * 320
     assert (tmp_path / "show.mp4").stat().st_size > 0
@@ -160,8 +165,10 @@ def test_capture_show_and_eval_commands(tmp_path, capsys) -> None:  # noqa: ANN0
 
     rows_path = tmp_path / "rows.json"
     assert main(["capture", "eval", "--parts", "1", "--occlusion", "none", "--motions", "walk",
-                 "--depth", "rgbd", "--frames", "12", "--json", str(rows_path)]) == 0
+                 "--depth", "rgbd", "--frames", "12", "--camera", "fixed",
+                 "--looks", "toy,plush", "--json", str(rows_path)]) == 0
     rows = json.loads(rows_path.read_text())
-    assert len(rows) == 1 and {"parts", "occlusion", "rot_err_deg", "trans_err_cm", "mask_iou",
-                               "tracked_frac", "ms_per_frame"} <= set(rows[0])
+    assert [r["look"] for r in rows] == ["toy", "plush"]
+    assert {"parts", "occlusion", "rot_err_deg", "trans_err_cm", "mask_iou", "tracked_frac",
+            "ms_per_frame"} <= set(rows[0])
     assert main(["capture", "eval", "--parts", "5"]) == 2

@@ -142,3 +142,21 @@ def test_projected_box_outline_takes_back_a_region_cut_off_by_an_occluder() -> N
             labels = seg.update(img, {}, {0: outline} if use else None)
         results.append(iou(labels == 1, truth == 1))
     assert results[1] > 0.9 > results[0]
+
+
+def test_same_coloured_parts_keep_the_border_the_flow_gives_them() -> None:
+    # two touching rects of one texture colour moving together: no image border between them
+    rects = [(150, 150, 120, 140, (90, 140, 190), (3, 1)), (270, 150, 120, 140, (90, 140, 190),
+                                                            (3, 1))]
+    scene = MovingRects(rects, seed=4)
+    seg = AppearanceSegmenter()
+    img, truth = scene.frame(0)
+    labels = seg.prompt(img, _seeds(scene))
+    first = [iou(labels == k + 1, truth == k + 1) for k in range(2)]
+    assert min(first) > 0.7  # the prompt can only guess where one ends and the other begins
+    for t in range(1, 25):
+        img, truth = scene.frame(t)
+        labels = seg.update(img, {})
+    for k in range(2):  # ... and that guess is kept: no border walks (it did, by half a work
+        # pixel a frame, while labels were resized with OpenCV's off-centre nearest)
+        assert iou(labels == k + 1, truth == k + 1) > first[k] - 0.03, k

@@ -95,3 +95,17 @@ def test_onnx_tracker_with_wrong_contract_is_refused(tmp_path: Path) -> None:
     seg = onnx_fixtures.segmenter(tmp_path / "seg.onnx")
     with pytest.raises(ModelError, match="point tracker model .* lacks input 'image0'"):
         OnnxPointTracker(str(seg))
+
+
+def test_tracks_that_do_not_move_with_their_part_are_dropped() -> None:
+    scene = MovingRects([(200, 150, 150, 120, (60, 120, 200), (3.0, -2.0))])
+    img, labels = scene.frame(0)
+    tr = LKTracker()
+    tr.sample(img, labels, [0])
+    n = len(tr.points)
+    old = tr.points.copy()
+    new = old + np.array([3.0, -2.0], np.float32)
+    new[:4] += np.array([6.0, 5.0], np.float32)  # four slid off the part
+    keep = tr._rigid_vote(old, new, np.ones(n, bool))
+    assert not keep[:4].any() and keep[4:].all()
+    np.testing.assert_allclose(tr.motions[0][:, 2], [3.0, -2.0], atol=0.05)
