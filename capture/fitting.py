@@ -59,18 +59,24 @@ from models.geometry import (
 _SYMMETRIES = box_symmetries()
 
 
+_COORDS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # image shape -> x, y
+
+
 def label_stats(labels: np.ndarray, n_parts: int) -> tuple[np.ndarray, np.ndarray]:
     """Pixel count (K,) and centroid (K, 2) px of every part of a label image (H, W) uint8
     (label k + 1 = part k), in one pass (NaN centroids for empty parts)."""
-    h, w = labels.shape
+    if labels.shape not in _COORDS:
+        if len(_COORDS) > 4:
+            _COORDS.clear()
+        ys, xs = np.mgrid[0:labels.shape[0], 0:labels.shape[1]]
+        _COORDS[labels.shape] = (xs.ravel().astype(np.float64), ys.ravel().astype(np.float64))
+    xs, ys = _COORDS[labels.shape]
     flat = labels.ravel()
     n = np.bincount(flat, minlength=n_parts + 1)[1:n_parts + 1].astype(np.float64)
-    xs = np.bincount(flat, weights=np.tile(np.arange(w, dtype=np.float64), h),
-                     minlength=n_parts + 1)[1:n_parts + 1]
-    ys = np.bincount(flat, weights=np.repeat(np.arange(h, dtype=np.float64), w),
-                     minlength=n_parts + 1)[1:n_parts + 1]
+    cx = np.bincount(flat, weights=xs, minlength=n_parts + 1)[1:n_parts + 1]
+    cy = np.bincount(flat, weights=ys, minlength=n_parts + 1)[1:n_parts + 1]
     with np.errstate(invalid="ignore", divide="ignore"):
-        return n, np.stack([xs / n, ys / n], axis=1)
+        return n, np.stack([cx / n, cy / n], axis=1)
 
 
 @dataclass

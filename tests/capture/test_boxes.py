@@ -271,11 +271,14 @@ def test_monocular_part_without_tracks_is_followed_by_its_mask() -> None:
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 10_000), parts=st.integers(1, 8))
 def test_label_stats_match_pixel_lists(seed: int, parts: int) -> None:
+    """Exact counts and centroids; NaN for a part with no pixels."""
     from capture.fitting import label_stats
 
     rng = np.random.default_rng(seed)
-    labels = rng.integers(0, parts + 1, (37, 53)).astype(np.uint8)
-    labels[labels == parts] = 0 if rng.random() < 0.5 else parts  # sometimes a part is empty
+    labels = np.zeros((120, 160), np.uint8)
+    for k in range(parts - 1):  # the last part stays empty
+        x0, y0 = rng.integers(0, 120), rng.integers(0, 90)
+        labels[y0:y0 + rng.integers(4, 40), x0:x0 + rng.integers(4, 40)] = k + 1
     n, centroid = label_stats(labels, parts)
     for k in range(parts):
         ys, xs = np.nonzero(labels == k + 1)
