@@ -113,7 +113,13 @@ class CapturePipeline:
             if self.intrinsics is not None:  # calibrated at another resolution: scale it
                 from capture.calibration import fit_to_size
 
-                self.intrinsics = fit_to_size(self.intrinsics, w, h)
+                given = self.intrinsics
+                self.intrinsics = fit_to_size(given, w, h)
+                if given.width and abs(given.width / given.height - w / h) > 0.01 * w / h:
+                    self.assumptions.append(
+                        f"intrinsics: calibrated at {given.width}x{given.height}, frames are "
+                        f"{w}x{h} (another aspect ratio: a crop?); scaled per axis, which is "
+                        "only right if the camera squeezed its image -- calibrate at this size")
             if self.intrinsics is None:
                 self.intrinsics = CameraIntrinsics.from_fov(w, h, self.cfg.hfov_deg)
                 self.assumptions.append(
