@@ -351,9 +351,15 @@ class StageProcess:
 
 
 def _lower_priority(nice: Any, stage: str) -> None:
-    """Stage param ``nice`` (0-19): run this stage at a lower CPU priority, so that on a
+    """Stage param ``nice`` (1-19): run this stage at a lower CPU priority, so that on a
     small machine it takes only the time the latency path leaves (the recorder: its JPEG
-    encoding and disk writes must not delay the frames on their way to the skeleton)."""
+    encoding and disk writes must not delay the frames on their way to the skeleton).
+
+    Every stage runs in its own session (:mod:`rt.procs`), and with the kernel's scheduler
+    autogroups (``/proc/sys/kernel/sched_autogroup_enabled``, on by default in many
+    distributions) a session's processes share one group whose weight comes from the
+    group's own nice value, not from the processes': ``os.nice`` alone would change
+    nothing against the other stages, so the stage's autogroup gets the same value."""
     if not nice:
         return
     try:
@@ -363,6 +369,12 @@ def _lower_priority(nice: Any, stage: str) -> None:
         os.nice(n)
     except (ValueError, TypeError, OSError) as e:
         log.warning("stage %s: nice %r not applied: %s", stage, nice, e)
+        return
+    try:
+        with open("/proc/self/autogroup", "w") as f:
+            f.write(str(n))
+    except OSError:
+        pass  # no autogroups here (other kernels, other systems): os.nice is what counts
 
 
 def main(argv: list[str] | None = None) -> int:
