@@ -155,8 +155,10 @@ class AppearanceSegmenter:
         self.last_region: dict[int, np.ndarray] = {}  # part -> last non-empty (H, W) bool mask
         self.recovery = PartRecovery()  # first-frame features of each part (recovery.py)
         self.area0: dict[int, int] = {}  # part -> mask pixels at its prompt (full resolution)
-        self.shadow: dict[int, np.ndarray] = {}  # part -> its last well-visible mask, moved on
-        # by the flow every frame (where a part another one swallowed should be)
+        # part -> (its last well-visible mask at work resolution, that crop's roi, scale),
+        # moved on by the flow every frame (where a part another one swallowed should be)
+        self.shadow: dict[int, tuple[np.ndarray, tuple[int, int, int, int], float]] = {}
+        self._lab_small = np.zeros((1, 1), np.uint8)  # the last frame's work labels
         self._maps: tuple[np.ndarray, np.ndarray] | None = None  # this frame's flow lookup
         self.dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
         self._k3 = np.ones((3, 3), np.uint8)
@@ -232,6 +234,7 @@ class AppearanceSegmenter:
             lab[edge] = cv2.dilate(lab, self._k3)[edge]
         if split is not None:
             lab = split(lab)
+        self._lab_small = lab
         self._learn(idx, lab, learn_fg, best)
         h, w = image.shape[:2]
         x0, y0, x1, y1 = roi
@@ -435,7 +438,7 @@ class AppearanceSegmenter:
         areas = np.bincount(labels.ravel(), minlength=max(self.fg) + 2)
         for k in seeds:
             self.area0[k] = int(areas[k + 1])
-            self.shadow[k] = labels == k + 1
+            self.shadow[k] = (self._lab_small == k + 1, roi, s)
         return labels
 
     # ------------------------------------------------------------------ tracking frames
@@ -446,17 +449,16 @@ class AppearanceSegmenter:
             raise RuntimeError("segmenter.update() before prompt(): click the parts first")
         c = self.cfg
         boxes = self._label_boxes(self.labels)
-        vanished = [k for k in self.fg if not (self.labels == k + 1).any()]
+        counts = np.bincount(self.labels.ravel(), minlength=max(self.fg) + 2)
+        vanished = [k for k in self.fg if counts[k + 1] == 0]
         for k in vanished:  # vanished parts: look around where they were last seen
             if k in self.last_region:
                 boxes += self._label_boxes(self.last_region[k])
         found: dict[int, np.ndarray] = {}
         if vanished and self.recovery.templates:
             # ... and anywhere near the object by the features of their first-frame regions
-            x0, y0, x1, y1 = self._roi(image.shape[:2], boxes)
-            near = np.zeros(image.shape[:2], bool)
-            near[y0:y1, x0:x1] = True
-            found = self.recovery.search(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), vanished, near)
+            found = self.recovery.search(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), vanished,
+                                         self._roi(image.shape[:2], boxes))
             for m in found.values():
                 boxes += self._label_boxes(m)
         roi = self._roi(image.shape[:2], boxes)
@@ -547,20 +549,23 @@ class AppearanceSegmenter:
 
         labels = self._finish(image, small, markers, idx, roi, learn_fg=c.fg_rate, best=best,
                               split=rebalance)
-        self._keep_shadows(labels, roi, s, shadows)
+        self._keep_shadows(self._lab_small, roi, s, shadows)
         return labels
 
     # ------------------------------------------------------------------ swallowed parts
 
     def _move_shadows(self, roi: tuple[int, int, int, int], s: float, shape: tuple[int, int]
                       ) -> dict[int, np.ndarray]:
-        """Each part's shadow (its last well-visible mask) moved into this frame's crop by the
-        flow. -> part -> (h, w) bool."""
+        """Each part's shadow (its last well-visible mask, kept at the work resolution of the
+        frame it was made in) moved into this frame's crop, then along the flow.
+        -> part -> (h, w) bool."""
         out = {}
-        for k, m in self.shadow.items():
-            sm = self._crop(m.astype(np.uint8), roi, s, nearest=True)
-            if sm.shape != shape:
-                continue
+        h, w = shape
+        for k, (m, roi0, s0) in self.shadow.items():
+            # old crop px -> image px -> this crop px: a scale and a shift
+            a = s / s0
+            t = np.float32([[a, 0, s * (roi0[0] - roi[0])], [0, a, s * (roi0[1] - roi[1])]])
+            sm = cv2.warpAffine(m.astype(np.uint8), t, (w, h), flags=cv2.INTER_NEAREST)
             if self._maps is not None:
                 sm = cv2.remap(sm, *self._maps, cv2.INTER_NEAREST,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -590,18 +595,13 @@ class AppearanceSegmenter:
                 out[take] = k + 1
         return out
 
-    def _keep_shadows(self, labels: np.ndarray, roi: tuple[int, int, int, int], s: float,
+    def _keep_shadows(self, lab: np.ndarray, roi: tuple[int, int, int, int], s: float,
                       shadows: dict[int, np.ndarray]) -> None:
-        """A part showing at least ``shadow_area`` of its prompt-time area refreshes its shadow;
-        the others keep the moved one."""
-        areas = np.bincount(labels.ravel(), minlength=max(self.fg) + 2)
-        h, w = labels.shape
-        x0, y0, x1, y1 = roi
+        """A part showing at least ``shadow_area`` of its prompt-time area refreshes its shadow
+        (lab: this frame's (h, w) work labels); the others keep the moved one."""
+        areas = np.bincount(lab.ravel(), minlength=max(self.fg) + 2) / (s * s)
         for k in self.fg:
             if areas[k + 1] >= self.cfg.shadow_area * max(self.area0.get(k, 0), 1):
-                self.shadow[k] = labels == k + 1
+                self.shadow[k] = (lab == k + 1, roi, s)
             elif k in shadows:
-                full = np.zeros((h, w), bool)
-                full[y0:y1, x0:x1] = cv2.resize(shadows[k].astype(np.uint8), (x1 - x0, y1 - y0),
-                                                interpolation=cv2.INTER_NEAREST_EXACT) > 0
-                self.shadow[k] = full
+                self.shadow[k] = (shadows[k], roi, s)

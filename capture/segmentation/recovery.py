@@ -67,18 +67,20 @@ class PartRecovery:
             self.templates[k] = _Template(m, pts, desc)
 
     def search(self, gray: np.ndarray, parts: list[int],
-               near: np.ndarray | None = None) -> dict[int, np.ndarray]:
-        """Where the lost ``parts`` are in this frame. gray (H, W) uint8; near: optional (H, W)
-        bool where to look (e.g. around the object); -> part -> (H, W) bool mask (found only)."""
+               window: tuple[int, int, int, int] | None = None) -> dict[int, np.ndarray]:
+        """Where the lost ``parts`` are in this frame. gray (H, W) uint8; window: optional
+        (x0, y0, x1, y1) where to look (e.g. around the object: features are detected in that
+        crop only); -> part -> (H, W) bool mask (found only)."""
         c = self.cfg
         parts = [k for k in parts if k in self.templates]
         if not parts:
             return {}
-        mask = None if near is None else near.astype(np.uint8)
-        kp, desc = self.orb_search.detectAndCompute(gray, mask)
+        x0, y0, x1, y1 = window if window is not None else (0, 0, gray.shape[1], gray.shape[0])
+        kp, desc = self.orb_search.detectAndCompute(np.ascontiguousarray(gray[y0:y1, x0:x1]),
+                                                    None)
         if desc is None or len(kp) < c.min_inliers:
             return {}
-        pts = np.array([p.pt for p in kp], np.float32)
+        pts = np.array([p.pt for p in kp], np.float32) + np.array([x0, y0], np.float32)
         out: dict[int, np.ndarray] = {}
         h, w = gray.shape
         for k in parts:
