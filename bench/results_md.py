@@ -143,12 +143,13 @@ def write_results(path: Path, out: Path, runs: list[dict[str, Any]],
     if normal:
         L += ["", "### Where the latency goes (normal run)", "",
               "A stage's latency is the time from the previous stamp to its own: waiting for "
-              "the CPU and for its input, its work, and the transport. The track stage's "
-              "includes the sliding box window's look-ahead (capture/window.py: the boxes of "
-              "frame t leave when frame t + delay has been processed, so each frame of delay "
-              "costs one *processed*-frame interval, more than 33 ms once frames are dropped); "
-              "the glass-to-skeleton figure also holds the 20 fps resampling offset (up to one "
-              "camera frame).", "", *stage_table(normal)]
+              "the CPU and for its input, its work, and the transport. The box window "
+              "(capture/window.py) is causal by default, so the track stage's figure is its "
+              "queue and work alone; with `--window-delay N` it also holds the look-ahead (the "
+              "boxes of frame t leave when frame t + N has been processed, so each frame of "
+              "delay costs one *processed*-frame interval, more than 33 ms once frames are "
+              "dropped); the glass-to-skeleton figure also holds the 20 fps resampling offset "
+              "(up to one camera frame).", "", *stage_table(normal)]
     for r in runs:
         L += ["", f"![{r['label']}]({_rel(r['png'], base)})"]
     L += ["", "## Offline (`dancingbox bench offline`)", ""]

@@ -122,3 +122,56 @@ def test_live_refuses_what_it_cannot_open(capsys) -> None:
 def test_live_refuses_a_public_control_endpoint_without_allow_remote(capsys) -> None:
     assert main(["live", "--control", "tcp://0.0.0.0:5999", "--seconds", "1", "--quiet"]) == 2
     assert "refusing to bind tcp://0.0.0.0:5999" in capsys.readouterr().err
+
+
+def test_a_missing_extra_is_one_line_and_status_2(monkeypatch, capsys) -> None:
+    """The plain install (no extras): a command needing torch says so in one line (#18)."""
+    import argparse
+
+    import rt.cli as cli
+
+    def needs_torch(_args: argparse.Namespace) -> int:
+        raise ModuleNotFoundError("No module named 'torch'", name="torch")
+
+    def parser(_argv):  # noqa: ANN001, ANN202
+        p = argparse.ArgumentParser()
+        p.set_defaults(func=needs_torch, command="train")
+        return p
+
+    monkeypatch.setattr(cli, "build_parser", parser)
+    assert cli.main([]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dancingbox train: needs torch, which the plain install leaves out: "
+                   "pip install -e '.[train]'"]
+
+    def needs_other(_args: argparse.Namespace) -> int:
+        raise ModuleNotFoundError("No module named 'nosuchmodule'", name="nosuchmodule")
+
+    monkeypatch.setattr(cli, "build_parser", lambda _a: _with(needs_other))
+    with pytest.raises(ModuleNotFoundError):  # a real bug is not hidden behind the message
+        cli.main([])
+
+
+def _with(func):  # noqa: ANN001, ANN202
+    import argparse
+
+    p = argparse.ArgumentParser()
+    p.set_defaults(func=func, command="demo")
+    return p
+
+
+def test_commands_get_their_flags_only(monkeypatch) -> None:
+    """``func`` is not left in the namespace (commands write ``vars(args)`` as JSON)."""
+    import argparse
+
+    import rt.cli as cli
+
+    seen = {}
+
+    def run(args: argparse.Namespace) -> int:
+        seen.update(vars(args))
+        return 0
+
+    monkeypatch.setattr(cli, "build_parser", lambda _a: _with(run))
+    assert cli.main([]) == 0
+    assert "func" not in seen and json.dumps(seen)
