@@ -538,10 +538,10 @@ class AppearanceSegmenter:
                 moved = (warped > 0) & (lab > 0) & (lab != warped)
                 if moved.any():
                     ys, xs = np.nonzero(moved)
-                    row = {k: i for i, k in enumerate(parts)}
-                    new = np.array([row[int(v) - 1] for v in lab[ys, xs]]) if len(ys) else []
-                    old = np.array([row[int(v) - 1] for v in warped[ys, xs]])
-                    p_new, p_old = post[new, ys, xs], post[old, ys, xs]
+                    row = np.zeros(256, np.intp)  # label -> row of post
+                    row[np.array(parts) + 1] = np.arange(len(parts))
+                    p_new = post[row[lab[ys, xs]], ys, xs]
+                    p_old = post[row[warped[ys, xs]], ys, xs]
                     back = ~((p_new > c.grow_post) & (p_new > c.evidence * p_old))
                     lab = lab.copy()
                     lab[ys[back], xs[back]] = warped[ys[back], xs[back]]
