@@ -5,7 +5,9 @@ box dashed grey) and ``PREFIX_strip.png`` (``--strip`` frames side by side). Box
 the sliding window ``delay`` frames late; each is drawn on its own frame. Without a calibration
 the camera intrinsics (``--hfov``, 60 degrees by default) and the ground (a level camera, the
 object's lowest point ``--distance`` metres away) are assumptions: they are printed and written
-on the strip.
+on the strip. ``--json OUT`` writes the masks' stability report (:mod:`capture.stability`: per
+part tracked_frac, lost_frames, area_ratio_min/max, leak_frac, max_overlap; ms_per_frame), which
+needs no ground truth; it is printed as a table too.
 """
 
 from __future__ import annotations

@@ -3,7 +3,8 @@
 Per frame, on a downscaled copy (long side ``work_side`` px):
 
 1. the previous labels are warped into this frame by dense DIS optical flow (backward flow, so
-   every pixel of this frame looks up where it came from);
+   every pixel of this frame looks up where it came from), then a 3x3 majority vote removes
+   single-pixel label noise;
 2. each part's colour model (a smoothed 3D Lab histogram, seeded at the clicks) and a background
    model give a per-pixel likelihood ratio;
 3. markers: the eroded warped mask of each part where its colour agrees, plus the tracked points
@@ -12,7 +13,15 @@ Per frame, on a downscaled copy (long side ``work_side`` px):
 4. where the pipeline passes each part's projected 3D box (its last pose), pixels inside it
    whose colour clearly says "this part" are part markers too: a region an occluder cut off
    is taken back once uncovered;
-5. seeded watershed resolves the band in between; the result is upsampled (nearest).
+5. seeded watershed resolves the band in between; a pixel the flow gave to one part that the
+   watershed gave to another goes back to the flow's part unless its colour is clearly likelier
+   for the new one (same-coloured parts: their border is the flow's); the result is upsampled
+   (centre-aligned nearest: OpenCV's INTER_NEAREST is off by half a pixel, and resizing every
+   frame would walk every border that way);
+6. a part that nearly vanished while a neighbour swelled past its prompt-time area was
+   swallowed by it (a limb swinging faster than the flow follows): it takes back the
+   neighbour's pixels where its *shadow* -- its last well-visible mask, carried on by the flow
+   -- lies.
 
 Colour models adapt slowly (background fast, parts slow) so that lighting drift and a new
 occluder's colour are learnt. A part whose mask vanished is looked for again around where it
@@ -20,7 +29,8 @@ was last seen, by colour, and anywhere near the object by the ORB features of it
 region (:mod:`capture.segmentation.recovery`), without a new click. Prompting seeds a part's
 colour model from a disk around its clicks against the frame border, takes the connected region
 that model and a Lab flood-fill agree on, finds where the object ends by watershed from the
-clicks, and splits same-coloured parts by geodesic distance to their clicks inside it.
+clicks, and (``geodesic_split``, off by default) splits same-coloured parts by geodesic
+distance to their clicks inside it.
 """
 
 from __future__ import annotations
