@@ -130,6 +130,9 @@ def source_frames(params: dict[str, Any], depth: bool = True) -> Iterator[VideoF
 
 #: Video frames held back at most while their boxes / skeleton have not arrived.
 MAX_PENDING = 120
+#: A frame the tracker skipped shows the last tracked frame's result when it is at most this
+#: many frames older (captioned so), else none.
+HOLD_OVERLAY_FRAMES = 3
 #: A preview frame shows the skeleton frame depicting the nearest instant within this.
 SYNC_TOLERANCE_NS = 60_000_000
 
@@ -163,7 +166,9 @@ def render_session(events: Iterable[tuple[str, Any]], out_dir: str | Path, *,
     instant (within :data:`SYNC_TOLERANCE_NS`). Frames wait (at most :data:`MAX_PENDING`)
     for their boxes and, with ``expect_skeleton``, for a skeleton frame at or after their
     instant. Frames the recording lost (newest-wins video) are held, so the video keeps the
-    session's timing. ``live``: the status line gives each skeleton frame's latency from its
+    session's timing; a frame the tracker skipped (newest wins) shows the last tracked
+    frame's masks, points and boxes (at most :data:`HOLD_OVERLAY_FRAMES` old, captioned so).
+    ``live``: the status line gives each skeleton frame's latency from its
     stamps (glass to the generator's publication); offline it says ``offline replay``."""
     from collections import deque
 
@@ -202,8 +207,17 @@ def render_session(events: Iterable[tuple[str, Any]], out_dir: str | Path, *,
         repeat = 1 if last is None else min(max(k - last, 1), 10)
         state["last_k"] = k
         tracked = any(key in p for key in ("masks", "tracks", "boxes"))
-        caption = f"frame {k}" if tracked or state["boxes_upto"] < 0 else \
-            f"frame {k} (skipped by the tracker: newest frame wins)"
+        caption = f"frame {k}"
+        if tracked:
+            state["overlay"] = (k, p.get("masks"), p.get("tracks"), p.get("boxes"))
+        elif state["boxes_upto"] >= 0:
+            held = state.get("overlay")
+            if held is not None and k - held[0] <= HOLD_OVERLAY_FRAMES:
+                # the tracker skipped this frame (newest wins): its last result, said so
+                p = {**p, "masks": held[1], "tracks": held[2], "boxes": held[3]}
+                caption = f"frame {k} (tracker skipped it: frame {held[0]}'s result)"
+            else:
+                caption = f"frame {k} (skipped by the tracker: newest frame wins)"
         writer.add(p["image"], p.get("masks"), p.get("tracks"), p.get("boxes"), caption,
                    skeleton=skel, skeleton_boxes=skel_boxes,
                    status=_status(k, (t_ns - state["t0"]) / 1e9, skel, rate, live),

@@ -147,3 +147,27 @@ def test_frames_the_recording_lost_are_held(tmp_path: Path) -> None:
     res = render_session(ev, tmp_path, camera=None, names=["block"], fps=30.0,
                          preview_mode="camera", expect_skeleton=True)
     assert res["preview_frames"] == 12  # frame 3 is shown for 4, 5 and 6: timing kept
+
+
+def test_a_frame_the_tracker_skipped_shows_the_last_result_captioned(tmp_path: Path,
+                                                                    monkeypatch) -> None:
+    from rt import outputs
+    from rt.offline import render_session
+
+    calls = []
+    real_add = outputs.PreviewWriter.add
+
+    def spy(self, image, masks=None, tracks=None, boxes=None, caption="", **kw):  # noqa: ANN001
+        calls.append((caption, boxes))
+        return real_add(self, image, masks, tracks, boxes, caption, **kw)
+
+    monkeypatch.setattr(outputs.PreviewWriter, "add", spy)
+    skipped = {3, 6, 7, 8, 9}  # 3: one frame; 6-9: longer than the overlay is held
+    ev = [e for e in _events(12) if not (e[0] == "boxes_cam" and e[1].frame_id in skipped)]
+    render_session(ev, tmp_path, camera=None, names=["block"], fps=30.0,
+                   preview_mode="camera", expect_skeleton=True)
+    caption, boxes = calls[3]
+    assert caption == "frame 3 (tracker skipped it: frame 2's result)" and boxes.frame_id == 2
+    assert calls[8][1].frame_id == 5 and calls[9][1] is None  # held 3 frames at most
+    assert "skipped by the tracker" in calls[9][0]
+    assert calls[10][0] == "frame 10" and calls[10][1].frame_id == 10
