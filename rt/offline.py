@@ -138,11 +138,12 @@ SYNC_TOLERANCE_NS = 60_000_000
 
 
 def _status(k: int, t_s: float, skel: SkeletonFrame | None, rate: float | None,
-            live: bool) -> str:
+            live: bool, started: bool = False) -> str:
     """The preview's status line: frame, time, the skeleton's latency and rate."""
     bits = [f"frame {k}", f"t {t_s:6.2f} s"]
     if skel is None:
-        bits.append("skeleton: none yet")
+        bits.append("skeleton: none yet" if not started else
+                    "skeleton: none for this instant (the generator dropped it)")
     else:
         if live and skel.stamps:
             bits.append(f"glass-to-skeleton {(skel.stamps[-1][1] - skel.capture_ns) / 1e6:.0f} ms")
@@ -220,7 +221,8 @@ def render_session(events: Iterable[tuple[str, Any]], out_dir: str | Path, *,
                 caption = f"frame {k} (skipped by the tracker: newest frame wins)"
         writer.add(p["image"], p.get("masks"), p.get("tracks"), p.get("boxes"), caption,
                    skeleton=skel, skeleton_boxes=skel_boxes,
-                   status=_status(k, (t_ns - state["t0"]) / 1e9, skel, rate, live),
+                   status=_status(k, (t_ns - state["t0"]) / 1e9, skel, rate, live,
+                                  started=bool(skeleton) and skeleton[0].capture_ns < t_ns),
                    repeat=repeat)
 
     def write_ready(final: bool = False) -> None:
