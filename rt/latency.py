@@ -13,7 +13,9 @@ monotonic clock) and one ``(stage, ns)`` stamp per stage that published it
 
 Resampled streams (the box stage's 20 fps output) carry the *depicted* instant as
 ``capture_ns``, so their glass-to figure also holds the resampling offset (up to one camera
-frame interval): this is the latency a user sees.
+frame interval): this is the latency a user sees. The live box stage predicts the instants
+up to 25 ms after the newest frame (:mod:`rt.resample`, ``lead_ms``) instead of waiting for
+the next one, so such an instant's figure is lower by up to that lead than its frame's.
 
 Figures are milliseconds; summaries are ``{"p50", "p95", "p99", "max", "n"}``.
 """

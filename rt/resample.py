@@ -10,9 +10,17 @@ in only one of a and b takes that side's box when t is nearer to it, else is inv
 A gap longer than ``max_gap_s`` (lost frames, a paused source) is not bridged: the grid
 restarts at b. Frames out of order (not newer than a) are ignored.
 
+Prediction (``lead_s`` > 0, the live box stage's default): grid instants up to ``lead_s``
+after b are emitted at once, extrapolated along a -> b (centre and extents linearly, rotation
+along the same great circle) instead of waiting for the next frame -- interpolation alone
+waits up to one *processed* camera interval (33 ms at 30 fps, more when the tracker drops
+frames) for every instant between two frames. Such an instant is not emitted again when the
+next frame comes. Its latency is still counted from the instant it depicts, so it is lower
+by up to ``lead_s`` than the frame's: the pose shown is the predicted one.
+
 Each output BoxFrame: ``capture_ns`` = the grid instant (the moment it depicts, so latency is
 measured from there); ``frame_id`` = a's frame id (the camera frame at or before the
-instant), b's when t == b; ``stamps`` = b's (the frame whose arrival produced it).
+instant), b's when t >= b; ``stamps`` = b's (the frame whose arrival produced it).
 """
 
 from __future__ import annotations
@@ -30,6 +38,9 @@ from rt.messages import BoxFrame
 
 DEFAULT_FPS = 20.0
 MAX_GAP_S = 0.25  # bridge at most this much missing time (~7 camera frames at 30 fps)
+#: The live box stage's prediction lead: the grid instant between two 30 fps frames (16.7 ms
+#: after the first) is extrapolated instead of waited for; 25 ms leaves room for jitter.
+DEFAULT_LEAD_S = 0.025
 
 
 def interpolate_boxes(a: BoxFrame, b: BoxFrame, alpha: float) -> tuple[np.ndarray, ...]:
@@ -49,7 +60,7 @@ def interpolate_boxes(a: BoxFrame, b: BoxFrame, alpha: float) -> tuple[np.ndarra
             cb, rb, hb = corners_to_box(b.corners[k])
             rot = quat_to_matrix(quat_slerp(matrix_to_quat(ra), matrix_to_quat(rb), alpha))
             center = (1 - alpha) * ca + alpha * cb
-            half = (1 - alpha) * ha + alpha * hb
+            half = np.maximum((1 - alpha) * ha + alpha * hb, 0.0)  # alpha > 1: extrapolated
             corners[k] = box_to_corners(center, rot, half)
             conf[k] = (1 - alpha) * a.confidence[i] + alpha * b.confidence[k]
         elif alpha < 0.5:  # nearer to a: a's box and validity
@@ -62,10 +73,15 @@ def interpolate_boxes(a: BoxFrame, b: BoxFrame, alpha: float) -> tuple[np.ndarra
 class Resampler:
     """Camera-rate BoxFrames in, fixed-rate BoxFrames out (module docstring)."""
 
-    def __init__(self, fps: float = DEFAULT_FPS, max_gap_s: float = MAX_GAP_S) -> None:
+    def __init__(self, fps: float = DEFAULT_FPS, max_gap_s: float = MAX_GAP_S,
+                 lead_s: float = 0.0) -> None:
         if not fps > 0:
             raise ValueError(f"resample fps must be > 0, got {fps}")
+        if not 0.0 <= lead_s <= max_gap_s:
+            raise ValueError(f"resample lead must be 0 to {max_gap_s} s, got {lead_s}")
         self.period_ns = 1e9 / fps
+        self.lead_ns = lead_s * 1e9
+        self.predicted = 0  # grid instants emitted ahead of their frame
         self.max_gap_ns = max_gap_s * 1e9
         self.prev: BoxFrame | None = None
         self.t0 = 0
@@ -91,7 +107,7 @@ class Resampler:
             self.t0, self.n = b.capture_ns, 1
             return [b]
         out = []
-        while (t := self._instant(self.n)) <= b.capture_ns:
+        while (t := self._instant(self.n)) <= b.capture_ns + self.lead_ns:
             self.n += 1
             if t <= a.capture_ns:
                 continue
@@ -99,8 +115,10 @@ class Resampler:
             if t == b.capture_ns:
                 out.append(b)
                 continue
+            if t > b.capture_ns:
+                self.predicted += 1
             corners, valid, conf = interpolate_boxes(a, b, alpha)
-            out.append(BoxFrame(frame_id=a.frame_id, capture_ns=t, stamps=b.stamps,
-                                corners=corners, part_ids=b.part_ids, valid=valid,
-                                confidence=conf))
+            out.append(BoxFrame(frame_id=(a if t < b.capture_ns else b).frame_id,
+                                capture_ns=t, stamps=b.stamps, corners=corners,
+                                part_ids=b.part_ids, valid=valid, confidence=conf))
         return out

@@ -6,7 +6,9 @@ The per-part pose/extent estimation (robust sliding window) runs inside the capt
 whatever the camera delivers (30, 25, 60 fps, or an uneven webcam). The input policy is
 ``all``: interpolation needs consecutive frames, and the work per frame is microseconds.
 
-Params: ``fps`` (20), ``max_gap_s`` (0.25). ``Reset`` restarts the grid.
+Params: ``fps`` (20), ``max_gap_s`` (0.25), ``lead_ms`` (25: a grid instant up to this long
+after the newest camera frame is predicted from the last two instead of waited for, see
+:mod:`rt.resample`; 0 interpolates only). ``Reset`` restarts the grid.
 
 Implausible boxes: a BoxFrame's corners are finite (the message checks that), but a box marked
 valid whose corners lie further than :data:`MAX_COORD_M` from the world origin is no puppet
@@ -24,7 +26,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from rt.messages import BoxFrame, ControlMessage, DataMessage, Reset
-from rt.resample import DEFAULT_FPS, MAX_GAP_S, Resampler
+from rt.resample import DEFAULT_FPS, DEFAULT_LEAD_S, MAX_GAP_S, Resampler
 from rt.worker import Emit, Input, Worker
 
 MAX_COORD_M = 100.0  # the capture world is a room around the camera; further = a diverged fit
@@ -37,7 +39,8 @@ class BoxWorker(Worker):
     def __init__(self, **params: Any) -> None:
         super().__init__(**params)
         self.resampler = Resampler(float(params.get("fps", DEFAULT_FPS)),
-                                   float(params.get("max_gap_s", MAX_GAP_S)))
+                                   float(params.get("max_gap_s", MAX_GAP_S)),
+                                   float(params.get("lead_ms", DEFAULT_LEAD_S * 1e3)) / 1e3)
         self.implausible = 0
 
     def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
@@ -65,4 +68,4 @@ class BoxWorker(Worker):
 
     def counters(self) -> dict[str, int]:
         return {"out_of_order": self.resampler.ignored, "gaps": self.resampler.gaps,
-                "implausible_boxes": self.implausible}
+                "implausible_boxes": self.implausible, "predicted": self.resampler.predicted}

@@ -256,7 +256,8 @@ def test_bad_clicks_are_refused_with_the_reason_and_tracking_goes_on() -> None:
         "ground click is used with the parts' clicks)"]
     c = w.counters()
     assert c["bad_clicks"] == 2 and c["prompts"] == 1
-    assert len(boxes) == 5 and all(b.valid.tolist() == [True] for b in boxes)  # card tracked
+    # card tracked; the causal window sends each of the 6 frames' boxes with the frame
+    assert len(boxes) == 6 and all(b.valid.tolist() == [True] for b in boxes)
 
 
 def test_more_than_eight_parts_is_refused_everywhere() -> None:
@@ -332,11 +333,15 @@ def test_nonfinite_boxes_are_sent_as_missing_counted_and_logged() -> None:
     boxes = []
     for t in range(12):
         boxes += [m for s, m in w.process("video", rect_video(scene, t)) if s == "boxes_cam"]
-    assert len(boxes) == 11 and all(np.isfinite(b.corners).all() for b in boxes)
+    # the causal window: every frame's boxes leave with it (12 frames, 12 box frames); frame
+    # 0's come from the prompt, which the poisoned process() does not touch
+    assert len(boxes) == 12 and all(np.isfinite(b.corners).all() for b in boxes)
+    assert boxes[0].frame_id == 0 and boxes[0].valid.tolist() == [True, True]
+    boxes = boxes[1:]
     assert [b.valid.tolist() for b in boxes] == [[False, b.frame_id % 2 == 1] for b in boxes]
     assert all(b.confidence[0] == 0 for b in boxes)
-    assert w.counters()["nonfinite_boxes"] == 17  # 11 frames: part 0 each, part 1 on even ones
-    assert w.lines[0] == ("frame 0: part 'card' has a non-finite box (NaN or inf "
+    assert w.counters()["nonfinite_boxes"] == 16  # 11 frames: part 0 each, part 1 on even ones
+    assert w.lines[0] == ("frame 1: part 'card' has a non-finite box (NaN or inf "
                           "corners/confidence): sent as missing (#1)")
     assert len(w.lines) == 5  # the first five, then every 100th
 

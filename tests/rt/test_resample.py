@@ -77,3 +77,36 @@ def test_output_is_strictly_increasing_and_within_the_inputs(gaps_ms) -> None:
     assert outs[0] == ins[0] and outs[-1] <= ins[-1]
     # no grid instant is skipped: output count = floor(span / 50 ms) + 1
     assert len(outs) == (ins[-1] - ins[0]) // (50 * MS) + 1
+
+
+def test_prediction_emits_the_instant_after_a_frame_without_waiting() -> None:
+    """lead_s (the live box stage's 25 ms): the grid instant 16.7 ms after a 30 fps frame is
+    extrapolated when that frame arrives, exactly for constant motion, and never again."""
+    rs = Resampler(20.0, lead_s=0.025)
+    t0 = 1_000 * MS
+    out_at = []
+    for i in range(31):  # 1 s at 30 fps, x and the angle moving at constant rates
+        t = t0 + round(i * 1e9 / 30)
+        out_at.append([m.capture_ns for m in rs.push(frame(i, t, x=0.3 * i / 30,
+                                                           angle=0.6 * i / 30))])
+    emitted = [t for ts in out_at for t in ts]
+    assert emitted == sorted(set(emitted))  # each instant once, in order
+    assert len(emitted) == 21  # 0, 50, ..., 1000 ms: every instant, no extra
+    # the 50 ms instant leaves with the 33 ms frame (i = 1), not with the 67 ms one
+    assert t0 + 50 * MS in out_at[1] and t0 + 50 * MS not in out_at[2]
+    assert rs.predicted == 10
+    rs2 = Resampler(20.0, lead_s=0.025)
+    rs2.push(frame(0, t0, x=0.0, angle=0.0))
+    m = rs2.push(frame(1, t0 + 33_333_333, x=0.01, angle=0.02))[-1]
+    assert m.capture_ns == t0 + 50 * MS and m.frame_id == 1
+    centre, rot, _ = corners_to_box(m.corners[0].astype(np.float64))
+    np.testing.assert_allclose(centre[0], 0.015, atol=1e-5)  # x at 50 ms on the line
+    want = axis_angle_to_matrix(np.array([0.0, 0.03, 0.0]))
+    assert np.degrees(np.arccos(np.clip((np.trace(rot.T @ want) - 1) / 2, -1, 1))) < 0.1
+
+
+def test_lead_out_of_range_is_refused() -> None:
+    import pytest
+
+    with pytest.raises(ValueError, match="lead"):
+        Resampler(20.0, lead_s=-0.01)
