@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import time
 from pathlib import Path
@@ -48,6 +49,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=None,
                    help="sampler steps (default: the model folder's streaming setting)")
     p.add_argument("--no-guidance", action="store_true", help="turn box-joint guidance off")
+    p.add_argument("--smooth", type=float, nargs="+", default=None,
+                   help="causal smoothing weights to measure (default: the runtime's)")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime CPU threads")
     p.add_argument("--json", default=None, help="write the rows here (and a PNG beside it)")
 
@@ -68,21 +71,21 @@ def seam_jerk(positions: np.ndarray, hop: int, fps: float = FPS) -> tuple[float,
 
 
 def load_clips(data: str | Path, n: int, frames: int) -> list[np.ndarray]:
-    """Positions (frames, 22, 3) of the first ``n`` val clips at least ``frames`` long, each
-    shifted so its first root is above the origin."""
+    """Positions (frames, 22, 3) of ``n`` evenly spaced non-mirrored val clips at least
+    ``frames`` long, each shifted so its first root is above the origin."""
     from distill.dataset import load_dataset
     from models.skeleton import CANONICAL
 
     ds = load_dataset(data, "val")
+    cand = [i for i in range(len(ds.clips)) if not ds.clips[i].get("mirrored")
+            and ds.index[i][1] >= frames]
+    if len(cand) > n:  # evenly spaced: the val split is sorted by motion type
+        cand = [cand[j] for j in np.linspace(0, len(cand) - 1, n).round().astype(int)]
     out = []
-    for i in range(len(ds.clips)):
+    for i in cand:
         root = ds.root_translation(i)
-        if len(root) < frames or ds.clips[i].get("mirrored"):
-            continue
         r = root[:frames] - np.array([root[0, 0], 0.0, root[0, 2]])
         out.append(CANONICAL.fk(ds.rotations(i)[:frames], r)[0])
-        if len(out) == n:
-            break
     if not out:
         raise ValueError(f"{data}: no val clip has {frames} frames")
     return out
@@ -139,14 +142,15 @@ def run(args: argparse.Namespace) -> int:
     steps = args.steps or base.cfg.steps
     histories = args.histories or [base.cfg.history]
     hops = args.hops or [base.cfg.hop]
+    smooths = args.smooth if args.smooth is not None else [base.cfg.smooth]
     rows = []
     print(f"{len(clips)} val clips x {args.frames} frames, {base.cfg.sampler} {steps} steps, "
           f"guidance {'off' if args.no_guidance else 'on'}")
     ref = None
-    for history in histories:
-        for hop in hops:
+    for history, hop, smooth in itertools.product(histories, hops, smooths):
+        if True:
             cfg = {"history": history, "hop": hop, "steps": steps,
-                   "guidance": not args.no_guidance}
+                   "guidance": not args.no_guidance, "smooth": smooth}
             gen = StreamingGenerator(base.den, base.norm, dataclasses.replace(base.cfg, **cfg))
             if ref is None:
                 ref = whole_window_jerk(gen, boxes)
@@ -179,7 +183,8 @@ def run(args: argparse.Namespace) -> int:
                    "root_drift_m": float(np.mean(r_end) - np.mean(r_start))}
             rows.append(row)
             w = row["within_jerk"]
-            print(f"history {history:3d} hop {hop:2d}: latency p50 {row['latency_ms']['p50']:6.1f}"
+            print(f"history {history:3d} hop {hop:2d} smooth {smooth:.2f}: latency p50 "
+                  f"{row['latency_ms']['p50']:6.1f}"
                   f" p95 {row['latency_ms']['p95']:6.1f} ms | jerk seam {row['seam_jerk']:7.0f}"
                   f" within {'   n/a' if w is None else f'{w:6.0f}'} whole-window {ref:6.0f}"
                   f" gt {row['jitter_gt']:4.0f} | coverage {100 * row['coverage']:5.1f} % "

@@ -99,8 +99,9 @@ class EvalWindows:
 
 def load_windows(data: str | Path, window: int, per_clip: int, max_windows: int,
                  holdout: str | None = None) -> EvalWindows:
-    """The first ``per_clip`` windows of each non-mirrored val clip (or, with ``holdout``, of
-    each clip of that source in either split), up to ``max_windows``."""
+    """The first ``per_clip`` windows of non-mirrored val clips (or, with ``holdout``, of the
+    clips of that source in either split), up to ``max_windows``; when there are more clips
+    than that, evenly spaced ones (the val split is sorted by motion type)."""
     from distill.dataset import load_dataset
     from models.skeleton import foot_contacts
     from models.text_encoder import TextEncoder
@@ -114,6 +115,10 @@ def load_windows(data: str | Path, window: int, per_clip: int, max_windows: int,
                   and (holdout is None or m.get("source") == holdout)]
     if holdout and not items:
         raise ValueError(f"{data}: no clip of source {holdout!r}")
+    items = [it for it in items if len(it[0].index) and it[0].index[it[1]][1] >= window]
+    n_clips = max(1, max_windows // max(per_clip, 1))
+    if len(items) > n_clips:  # evenly spaced over the clips: every motion type, not the first
+        items = [items[i] for i in np.linspace(0, len(items) - 1, n_clips).round().astype(int)]
     for ds, i, meta in items:
         root, rot = ds.root_translation(i), ds.rotations(i)
         for w in range(per_clip):

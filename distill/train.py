@@ -40,6 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--exclude-source", action="append", default=[], metavar="SOURCE",
                    help="leave this manifest source out of training (repeatable), to measure "
                         "generalisation on it with `dancingbox eval --source`")
+    p.add_argument("--cross", action="store_true",
+                   help="direct: frame tokens also cross-attend to each box token (else the "
+                        "pooled box code only)")
     p.add_argument("--fixed-window", action="store_true",
                    help="always train on --window frames (direct: default alternates 16/40)")
     p.add_argument("--minutes", type=float, default=90.0, help="time budget per stage")

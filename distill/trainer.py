@@ -154,8 +154,8 @@ class Trainer:
                              temporal_kernel=args.temporal_kernel)
         init = getattr(args, "init", None)
         if stage == "direct":
-            self.model = BoxDenoiser(cfg, d_box=args.d_model, smooth=DEFAULTS["smooth"]).to(
-                self.device)
+            self.model = BoxDenoiser(cfg, d_box=args.d_model, smooth=DEFAULTS["smooth"],
+                                     cross=getattr(args, "cross", False)).to(self.device)
             if init:
                 self._warm_start(self.model, Path(init), "teacher")
             if is_main_process():  # the config first, so a running run's checkpoint loads

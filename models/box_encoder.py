@@ -31,8 +31,11 @@ class BoxEncoder(nn.Module):
         self.out = nn.Sequential(nn.Linear(2 * d_box, d_out), nn.GELU(), nn.Linear(d_out, d_out))
         self.empty = nn.Parameter(torch.zeros(d_out))
 
-    def forward(self, corners: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """corners (B, T, K, 8, 3), valid (B, T, K) bool -> frame codes (B, T, d_out)."""
+    def box_tokens(self, corners: torch.Tensor, valid: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Per-box tokens after the attention across a frame's boxes.
+        corners (B, T, K, 8, 3), valid (B, T, K) -> h (B*T, K, d_box), v (B*T, K),
+        any_valid (B*T,)."""
         b, t, k = corners.shape[:3]
         h = self.corner_mlp(corners)  # (B, T, K, 8, dc)
         h = torch.cat([h.mean(dim=3), h.amax(dim=3)], dim=-1)  # (B, T, K, 2dc)
@@ -43,6 +46,12 @@ class BoxEncoder(nn.Module):
         attend = v | ~any_valid[:, None]
         for blk in self.box_attn:
             h = blk(h, attend)
+        return h, v, any_valid
+
+    def forward(self, corners: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """corners (B, T, K, 8, 3), valid (B, T, K) bool -> frame codes (B, T, d_out)."""
+        b, t = corners.shape[:2]
+        h, v, any_valid = self.box_tokens(corners, valid)
         w = v.to(h.dtype)[..., None]  # (B*T, K, 1)
         mean = (h * w).sum(1) / w.sum(1).clamp(min=1.0)
         mx = h.masked_fill(~v[..., None], -1e4).amax(dim=1)

@@ -34,7 +34,7 @@ from torch import nn
 
 from models.box_encoder import BoxEncoder
 from models.diffusion import ALPHA_BAR
-from models.layers import Block, sinusoidal_positions, timestep_embedding
+from models.layers import Block, BoxCrossAttention, sinusoidal_positions, timestep_embedding
 from models.motion_repr import MOTION_DIM
 
 
@@ -173,7 +173,10 @@ def binomial_kernel(width: int) -> torch.Tensor:
 class BoxDenoiser(nn.Module):
     """End-to-end box-conditioned denoiser. ``forward`` predicts x0 (B, T, D).
 
-    Per frame token: ``in_proj([x_t, history * mask, mask]) + box_proj(box_code)``; one
+    Per frame token: ``in_proj([x_t, history * mask, mask]) + box_proj(box_code)``, where the
+    box code is the box encoder's pooled (set) code of that frame; with ``cross`` each block is
+    also followed by a cross-attention from every frame token to its own frame's box tokens
+    (:class:`models.layers.BoxCrossAttention`), so boxes are read one by one, not only pooled; one
     conditioning token (diffusion step + text) is prepended, as in MDM. Blocks are the prior's
     (attention over frames + a depthwise temporal convolution). The output head predicts x0
     directly and passes it through a fixed binomial low-pass over frames (``smooth`` taps,
@@ -182,13 +185,19 @@ class BoxDenoiser(nn.Module):
 
     arch = "direct"
 
-    def __init__(self, cfg: DenoiserConfig, d_box: int = 256, smooth: int = 5) -> None:
+    def __init__(self, cfg: DenoiserConfig, d_box: int = 256, smooth: int = 5,
+                 cross: bool = False) -> None:
         super().__init__()
         self.cfg = cfg
         self.d_box = d_box
         self.smooth = smooth
+        self.cross = cross
         d = cfg.d_model
         self.box_encoder = BoxEncoder(d_box)
+        if cross:  # per-box tokens that every block's frame tokens query
+            self.box_tok = nn.Linear(self.box_encoder.box_proj.out_features, d)
+            self.box_xattn = nn.ModuleList(BoxCrossAttention(d, cfg.n_heads)
+                                           for _ in range(cfg.n_layers))
         self.in_proj = nn.Linear(2 * cfg.motion_dim + 1, d)  # [x_t, history * mask, mask]
         self.box_proj = nn.Linear(d_box, d)
         self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
@@ -215,24 +224,30 @@ class BoxDenoiser(nn.Module):
                 hist_mask: torch.Tensor, text: torch.Tensor, text_keep: torch.Tensor,
                 corners: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         m = hist_mask[..., None]  # (B, T, 1)
+        bsz, t_len = x_t.shape[:2]
         frames = self.in_proj(torch.cat([x_t, history * m, m], dim=-1))  # (B, T, d)
         frames = frames + self.box_proj(self.box_encoder(corners, valid))
         cond = self.time_mlp(timestep_embedding(t, self.cfg.d_model))
         cond = cond + self.text_proj(text) * text_keep[:, None]
         h = torch.cat([cond[:, None], frames], dim=1)  # (B, 1 + T, d)
         h = h + self.pos[: h.shape[1]]
-        for blk in self.blocks:
+        if self.cross:
+            tok, _, _ = self.box_encoder.box_tokens(corners, valid)  # (B*T, K, db)
+            tok = self.box_tok(tok).reshape(bsz, t_len, tok.shape[1], -1)  # (B, T, K, d)
+        for i, blk in enumerate(self.blocks):
             h = blk(h)
+            if self.cross:
+                h = torch.cat([h[:, :1], self.box_xattn[i](h[:, 1:], tok, valid)], dim=1)
         return self.lowpass(self.out(self.ln_out(h[:, 1:])))
 
     def config_dict(self) -> dict:
         return {"arch": self.arch, "denoiser": asdict(self.cfg), "d_box": self.d_box,
-                "smooth": self.smooth}
+                "smooth": self.smooth, "cross": self.cross}
 
 
 def build_model(meta: dict) -> nn.Module:
     """The model a saved ``teacher.json`` describes (``arch`` absent: the ControlNet model)."""
     cfg = DenoiserConfig.from_dict(meta["denoiser"])
     if meta.get("arch", "controlnet") == "direct":
-        return BoxDenoiser(cfg, meta["d_box"], meta.get("smooth", 5))
+        return BoxDenoiser(cfg, meta["d_box"], meta.get("smooth", 5), meta.get("cross", False))
     return BoxMotionModel(cfg, meta["d_box"])

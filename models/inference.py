@@ -184,6 +184,9 @@ class StreamingConfig:
     guidance: bool = True
     seed: int = 0
     max_catchup: int = 8  # most frames one window may take when frames queue up (0.4 s)
+    smooth: float = 0.0  # causal alpha-beta blend of each new frame's features with the
+    # constant-velocity prediction from the last two published frames: 0 = off, else the weight
+    # of the prediction (0.5: poles at |z| = 0.71, no lag on constant-velocity motion)
 
 
 _STREAMING = tuple(StreamingConfig.__dataclass_fields__)
@@ -303,6 +306,21 @@ class StreamingGenerator:
         self.published.clear()
         return []
 
+    def _smooth(self, new: np.ndarray) -> np.ndarray:
+        """Causal smoothing of new world-frame features (n, 139): each frame is blended with
+        the constant-velocity prediction from the two frames before it (published or just
+        smoothed). Contacts are left as generated."""
+        prev = list(self.published)[-2:]
+        out = new.astype(np.float64).copy()
+        b = self.cfg.smooth
+        for i in range(len(out)):
+            if len(prev) >= 2:
+                pred = 2.0 * prev[-1] - prev[-2]
+                out[i, :CONTACT.start] = (b * pred[:CONTACT.start]
+                                          + (1 - b) * out[i, :CONTACT.start])
+            prev = [*prev[-1:], out[i]]
+        return out.astype(np.float32)
+
     def _generate(self) -> list[SkeletonOut]:
         hop = len(self.pending)
         hist = np.array(self.published) if self.published else np.zeros((0, MOTION_DIM))
@@ -349,6 +367,10 @@ class StreamingGenerator:
             root[h:], rot[h:] = guide_motion(root[h:], rot[h:], c_local[0, h:], v[0, h:],
                                              GuidanceConfig())
         new = motion_to_features(root[h:] + shift, rot[h:], contacts[h:])  # world frame
+        if self.cfg.smooth > 0:
+            new = self._smooth(new)
+            root_w, rot_s, _ = features_to_motion(new)
+            root[h:], rot[h:] = root_w - shift, rot_s
         pos = CANONICAL.fk(rot[h:], root[h:] + shift)[0]
         quats = matrix_to_quat(rot[h:])
         if not (np.isfinite(new).all() and np.isfinite(pos).all() and np.isfinite(quats).all()):

@@ -34,6 +34,40 @@ class SelfAttention(nn.Module):
         return self.proj(y.transpose(1, 2).reshape(b, n, d))
 
 
+class BoxCrossAttention(nn.Module):
+    """Each frame token attends to its own frame's box tokens (a set: no positions), plus one
+    learned "no box" key so a frame without boxes is well defined. Pre-norm, residual.
+
+    x (B, T, d) frame tokens; boxes (B, T, K, d) box tokens; valid (B, T, K) bool -> (B, T, d).
+    """
+
+    def __init__(self, d: int, n_heads: int) -> None:
+        super().__init__()
+        assert d % n_heads == 0, "d must divide into heads"
+        self.n_heads = n_heads
+        self.ln_q = nn.LayerNorm(d)
+        self.ln_kv = nn.LayerNorm(d)
+        self.q = nn.Linear(d, d)
+        self.kv = nn.Linear(d, 2 * d)
+        self.null = nn.Parameter(torch.zeros(1, 1, 1, d))
+        self.proj = nn.Linear(d, d)
+
+    def forward(self, x: torch.Tensor, boxes: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        b, t, d = x.shape
+        k_n = boxes.shape[2]
+        h, dh = self.n_heads, d // self.n_heads
+        kv_in = torch.cat([self.null.expand(b, t, 1, d), boxes], dim=2)  # (B, T, 1 + K, d)
+        mask = torch.cat([torch.ones_like(valid[..., :1]), valid], dim=2)  # (B, T, 1 + K)
+        q = self.q(self.ln_q(x)).reshape(b, t, h, 1, dh)  # (B, T, h, 1, dh)
+        k, v = self.kv(self.ln_kv(kv_in)).split(d, dim=-1)
+        # (B, T, 1 + K, d) -> (B, T, h, 1 + K, dh)
+        k, v = (y.reshape(b, t, k_n + 1, h, dh).transpose(2, 3) for y in (k, v))
+        att = (q @ k.transpose(-1, -2)) / math.sqrt(dh)  # (B, T, h, 1, 1 + K)
+        att = att.masked_fill(~mask[:, :, None, None, :], -1e4)
+        y = (att.softmax(dim=-1) @ v).reshape(b, t, d)  # (B, T, h, 1, dh) -> (B, T, d)
+        return x + self.proj(y)
+
+
 class TemporalMix(nn.Module):
     """Depthwise convolution over frames, zero-initialised (so adding it to a trained network
     changes nothing until it learns). A local smoothing filter is one layer of this, which a

@@ -126,3 +126,15 @@ def test_box_anchor(centres: list[tuple[float, float, float]], first: int, dx: f
     moved = box_anchor_xz(corners + np.array([dx, 7.0, dz]), valid)  # translation-equivariant
     assert np.allclose(moved, a + [dx, dz], atol=1e-9)
     assert box_anchor_xz(corners, np.zeros_like(valid)) is None
+
+
+def test_cross_attention_variant_is_a_set_and_exports() -> None:
+    torch.manual_seed(1)
+    model = BoxDenoiser(SMALL, d_box=32, smooth=3, cross=True).eval()
+    ins = list(example_inputs(1, 10, 4))
+    perm = torch.tensor([2, 0, 3, 1])
+    with torch.no_grad():
+        a = model(*ins)
+        b = model(*ins[:6], ins[6][:, :, perm], ins[7][:, :, perm])
+    assert torch.allclose(a, b, atol=1e-5)
+    assert build_model(model.config_dict()).cross
