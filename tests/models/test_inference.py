@@ -127,3 +127,18 @@ def test_bad_model_files(tmp_path: Path, small_onnx: tuple[BoxMotionModel, Path]
     onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), wrong)
     with pytest.raises(ModelFileError, match="inputs"):
         OnnxDenoiser(wrong)
+
+
+def test_causal_smoothing_keeps_constant_velocity_and_damps_a_spike(
+        small_onnx: tuple[BoxMotionModel, Path]) -> None:
+    _, path = small_onnx
+    gen = StreamingGenerator(OnnxDenoiser(path), _normalizer(), StreamingConfig(smooth=0.7))
+    line = np.linspace(0, 1, MOTION_DIM, dtype=np.float32)
+    gen.published.extend([line * 0, line * 1])
+    on_line = gen._smooth((line * 2)[None])
+    assert np.allclose(on_line, line * 2, atol=1e-6)  # no lag on constant velocity
+    spike = gen._smooth((line * 2 + 1.0)[None])
+    assert np.allclose(spike[0, :135], (line * 2 + 0.3)[:135], atol=1e-5)  # 30 % of the jump
+    assert np.allclose(spike[0, 135:], (line * 2 + 1.0)[135:])  # contacts as generated
+    off = StreamingGenerator(OnnxDenoiser(path), _normalizer(), StreamingConfig())
+    assert off.cfg.smooth == 0.0
