@@ -83,6 +83,8 @@ class AppearanceConfig:
     majority: bool = True  # 3x3 majority vote on the flow-warped labels
     keep_flow_parts: bool = True  # between parts, the flow's label stands without evidence
     evidence: float = 2.0  # ... evidence: a colour this many times likelier for the new part
+    search_every: int = 3  # a vanished part is looked for by its features every this many
+    # frames (one ORB search costs about as much as the rest of the frame)
     lost_area: float = 0.3  # of its prompt-time area: a part this small may have been swallowed
     swell_area: float = 1.3  # ... by a neighbour grown past this x its prompt-time area
     rebalance_min: float = 0.3  # of its shadow: what it must get back to be re-attached
@@ -136,14 +138,10 @@ def geodesic_labels(seed: np.ndarray, mask: np.ndarray, max_iter: int = 1000) ->
 
 
 def _majority(lab: np.ndarray) -> np.ndarray:
-    """3x3 majority label of lab (h, w) uint8 (ties keep the pixel's own): single-pixel label
-    noise of a nearest-neighbour warp, which would otherwise pile up frame after frame."""
-    ids = np.unique(lab)
-    if len(ids) < 2:
-        return lab
-    votes = np.stack([cv2.boxFilter((lab == v).astype(np.float32), -1, (3, 3), normalize=False)
-                      + 0.5 * (lab == v) for v in ids])
-    return ids[np.argmax(votes, axis=0)].astype(np.uint8)
+    """3x3 median of the labels of lab (h, w) uint8: removes single-pixel label noise of a
+    nearest-neighbour warp, which would otherwise pile up frame after frame. (Between two
+    labels the median is the majority; at a junction of three it is one of them.)"""
+    return cv2.medianBlur(lab, 3)
 
 
 class AppearanceSegmenter:
@@ -169,6 +167,7 @@ class AppearanceSegmenter:
         # moved on by the flow every frame (where a part another one swallowed should be)
         self.shadow: dict[int, tuple[np.ndarray, tuple[int, int, int, int], float]] = {}
         self._lab_small = np.zeros((1, 1), np.uint8)  # the last frame's work labels
+        self._frame = 0  # frames since construction (spreads the feature searches)
         self._maps: tuple[np.ndarray, np.ndarray] | None = None  # this frame's flow lookup
         self.dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
         self._k3 = np.ones((3, 3), np.uint8)
@@ -465,10 +464,13 @@ class AppearanceSegmenter:
             if k in self.last_region:
                 boxes += self._label_boxes(self.last_region[k])
         found: dict[int, np.ndarray] = {}
-        if vanished and self.recovery.templates:
+        self._frame += 1
+        vanished_search = [k for k in vanished
+                           if (self._frame + k) % max(1, c.search_every) == 0]
+        if vanished_search and self.recovery.templates:
             # ... and anywhere near the object by the features of their first-frame regions
-            found = self.recovery.search(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), vanished,
-                                         self._roi(image.shape[:2], boxes))
+            found = self.recovery.search(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY),
+                                         vanished_search, self._roi(image.shape[:2], boxes))
             for m in found.values():
                 boxes += self._label_boxes(m)
         roi = self._roi(image.shape[:2], boxes)
