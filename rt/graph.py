@@ -102,7 +102,10 @@ def publish_params(args: argparse.Namespace) -> dict[str, Any]:
 
 
 #: CPU priority of the recorder (``nice``): below the stages on the way to the skeleton.
-RECORD_NICE = 10
+RECORD_NICE = 5
+#: Seconds the recorder may spend at stop on what still waits in its inputs (the supervisor
+#: allows a stage 3 s to exit).
+RECORD_DRAIN_S = 2.0
 
 
 def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
@@ -124,7 +127,9 @@ def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
     if record is not None:
         # off the latency path: on a 2-core machine the recorder's JPEG encoding and writes
         # take only the CPU time the capture -> skeleton stages leave (rt.runner, ``nice``)
-        stages.append(StageConfig("record", "record", {"nice": RECORD_NICE, **record}))
+        # ...and at the end it writes what still waits in its inputs (``drain_s``)
+        stages.append(StageConfig("record", "record", {"nice": RECORD_NICE,
+                                                       "drain_s": RECORD_DRAIN_S, **record}))
     return stages
 
 

@@ -305,6 +305,7 @@ class StageProcess:
                 self.worker.restore(spec.state)
             self.report(hello=True)
             self._loop()
+            self._drain(float(spec.params.get("drain_s") or 0.0))
         finally:
             try:
                 self.worker.close()
@@ -312,6 +313,30 @@ class StageProcess:
                 self.report()
                 self.close()
         return 0
+
+    def _drain(self, seconds: float) -> None:
+        """Stage param ``drain_s``: on stop, process what already waits in the inputs (for at
+        most ``seconds``, until they are empty) before closing. The recorder runs at a lower
+        priority, so at the end of a busy session its inputs still hold the last frames; the
+        other stages stop first, which leaves it the CPU to write them."""
+        if seconds <= 0:
+            return
+        poller = zmq.Poller()
+        by_sock = {i.sock: i for i in self.inlets.values()}
+        for sock in by_sock:
+            poller.register(sock, zmq.POLLIN)
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            ready = dict(poller.poll(100))
+            if not ready:
+                return
+            for sock, inlet in by_sock.items():
+                if sock not in ready:
+                    continue
+                for msg in inlet.receive():
+                    if isinstance(msg, DataMessage):
+                        self._guard(lambda m=msg, s=inlet.name: self.worker.process(s, m),
+                                    f"process {inlet.name}")
 
     def _loop(self) -> None:
         poller = zmq.Poller()
