@@ -138,12 +138,15 @@ SYNC_TOLERANCE_NS = 60_000_000
 
 
 def _status(k: int, t_s: float, skel: SkeletonFrame | None, rate: float | None,
-            live: bool, started: bool = False) -> str:
-    """The preview's status line: frame, time, the skeleton's latency and rate."""
+            live: bool, held_ms: float | None = None) -> str:
+    """The preview's status line: frame, time, the skeleton's latency and rate (or that the
+    skeleton shown is held: the generator dropped this instant)."""
     bits = [f"frame {k}", f"t {t_s:6.2f} s"]
     if skel is None:
-        bits.append("skeleton: none yet" if not started else
-                    "skeleton: none for this instant (the generator dropped it)")
+        bits.append("skeleton: none yet")
+    elif held_ms is not None:
+        bits.append(f"skeleton held from {held_ms:.0f} ms earlier (the generator dropped "
+                    "this instant)")
     else:
         if live and skel.stamps:
             bits.append(f"glass-to-skeleton {(skel.stamps[-1][1] - skel.capture_ns) / 1e6:.0f} ms")
@@ -191,7 +194,12 @@ def render_session(events: Iterable[tuple[str, Any]], out_dir: str | Path, *,
     def pair(t_ns: int) -> tuple[SkeletonFrame | None, BoxFrame | None, float | None]:
         best = min(recent, key=lambda sb: abs(sb[0].capture_ns - t_ns), default=None)
         if best is None or abs(best[0].capture_ns - t_ns) > SYNC_TOLERANCE_NS:
-            return None, None, None
+            earlier = [sb for sb in recent if sb[0].capture_ns <= t_ns]
+            if not earlier:
+                return None, None, None
+            state["held"] = earlier[-1][0]  # the generator dropped this instant: hold
+            return earlier[-1][0], earlier[-1][1], None
+        state["held"] = None
         s = best[0]
         window = [x for x, _ in recent if 0 <= s.capture_ns - x.capture_ns <= 1_000_000_000]
         rate = (len(window) - 1) / ((s.capture_ns - window[0].capture_ns) / 1e9) \
@@ -204,6 +212,7 @@ def render_session(events: Iterable[tuple[str, Any]], out_dir: str | Path, *,
         t_ns = p["capture_ns"]
         state["t0"] = t_ns if state["t0"] is None else state["t0"]
         skel, skel_boxes, rate = pair(t_ns)
+        held_skel = state.get("held")
         last = state["last_k"]
         repeat = 1 if last is None else min(max(k - last, 1), 10)
         state["last_k"] = k
@@ -222,7 +231,8 @@ def render_session(events: Iterable[tuple[str, Any]], out_dir: str | Path, *,
         writer.add(p["image"], p.get("masks"), p.get("tracks"), p.get("boxes"), caption,
                    skeleton=skel, skeleton_boxes=skel_boxes,
                    status=_status(k, (t_ns - state["t0"]) / 1e9, skel, rate, live,
-                                  started=bool(skeleton) and skeleton[0].capture_ns < t_ns),
+                                  held_ms=None if held_skel is None else
+                                  (t_ns - held_skel.capture_ns) / 1e6),
                    repeat=repeat)
 
     def write_ready(final: bool = False) -> None:

@@ -171,3 +171,26 @@ def test_a_frame_the_tracker_skipped_shows_the_last_result_captioned(tmp_path: P
     assert calls[8][1].frame_id == 5 and calls[9][1] is None  # held 3 frames at most
     assert "skipped by the tracker" in calls[9][0]
     assert calls[10][0] == "frame 10" and calls[10][1].frame_id == 10
+
+
+def test_an_instant_the_generator_dropped_holds_the_last_skeleton(tmp_path: Path,
+                                                                  monkeypatch) -> None:
+    from rt import outputs
+    from rt.offline import render_session
+
+    calls = []
+    real_add = outputs.PreviewWriter.add
+
+    def spy(self, image, masks=None, tracks=None, boxes=None, caption="", **kw):  # noqa: ANN001
+        calls.append((kw.get("skeleton"), kw.get("status")))
+        return real_add(self, image, masks, tracks, boxes, caption, **kw)
+
+    monkeypatch.setattr(outputs.PreviewWriter, "add", spy)
+    gone = {T0 + 150_000_000, T0 + 200_000_000, T0 + 250_000_000}  # 3 instants dropped
+    ev = [e for e in _events(12) if not (e[0] == "skeleton" and e[1].capture_ns in gone)]
+    render_session(ev, tmp_path, camera=None, names=["block"], fps=30.0, preview_mode="both",
+                   expect_skeleton=True, live=True)
+    skel, status = calls[6]  # t = 200 ms: nothing within 60 ms
+    assert skel is not None and skel.capture_ns == T0 + 100_000_000
+    assert "skeleton held from 100 ms earlier (the generator dropped this instant)" in status
+    assert "glass-to-skeleton" in calls[10][1]  # back to live frames after the gap
