@@ -117,9 +117,11 @@ def run(args: argparse.Namespace) -> int:
     frames, seconds = clip_seconds(clip)
     os.environ[PROVIDER_ENV] = args.provider  # read by the generator's onnxruntime session
     figures = out / "process.json"
-    ns = argparse.Namespace(input=str(clip), clicks=clicks, out=str(out / "outputs"),
-                            json=str(figures), rgbd=False, no_depth=True,
-                            no_preview=not args.preview, model_dir=args.model_dir)
+    parser = argparse.ArgumentParser()
+    process.add_arguments(parser)  # every flag of `process` at its default, then ours
+    ns = parser.parse_args([str(clip)])
+    vars(ns).update(clicks=clicks, out=str(out / "outputs"), json=str(figures), rgbd=False,
+                    no_depth=True, no_preview=not args.preview, model_dir=args.model_dir)
     t0 = time.perf_counter()
     code = process.run(ns)
     wall = time.perf_counter() - t0

@@ -49,6 +49,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=None,
                    help="sampler steps (default: the model folder's streaming setting)")
     p.add_argument("--no-guidance", action="store_true", help="turn box-joint guidance off")
+    p.add_argument("--contexts", type=int, nargs="+", default=None,
+                   help="with history 0: past box frames per window to measure (default: the "
+                        "runtime's)")
     p.add_argument("--smooth", type=float, nargs="+", default=None,
                    help="causal smoothing weights to measure (default: the runtime's)")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime CPU threads")
@@ -143,14 +146,17 @@ def run(args: argparse.Namespace) -> int:
     histories = args.histories or [base.cfg.history]
     hops = args.hops or [base.cfg.hop]
     smooths = args.smooth if args.smooth is not None else [base.cfg.smooth]
+    contexts = args.contexts if args.contexts is not None else [base.cfg.context]
     rows = []
     print(f"{len(clips)} val clips x {args.frames} frames, {base.cfg.sampler} {steps} steps, "
           f"guidance {'off' if args.no_guidance else 'on'}")
     ref = None
-    for history, hop, smooth in itertools.product(histories, hops, smooths):
+    for history, hop, smooth, context in itertools.product(histories, hops, smooths, contexts):
+        if history and context:
+            continue  # context is for history 0 (history is a prefix of the window)
         if True:
             cfg = {"history": history, "hop": hop, "steps": steps,
-                   "guidance": not args.no_guidance, "smooth": smooth}
+                   "guidance": not args.no_guidance, "smooth": smooth, "context": context}
             gen = StreamingGenerator(base.den, base.norm, dataclasses.replace(base.cfg, **cfg))
             if ref is None:
                 ref = whole_window_jerk(gen, boxes)
@@ -183,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
                    "root_drift_m": float(np.mean(r_end) - np.mean(r_start))}
             rows.append(row)
             w = row["within_jerk"]
-            print(f"history {history:3d} hop {hop:2d} smooth {smooth:.2f}: latency p50 "
+            print(f"history {history:3d} context {context:2d} hop {hop:2d} smooth {smooth:.2f}: "
+                  "latency p50 "
                   f"{row['latency_ms']['p50']:6.1f}"
                   f" p95 {row['latency_ms']['p95']:6.1f} ms | jerk seam {row['seam_jerk']:7.0f}"
                   f" within {'   n/a' if w is None else f'{w:6.0f}'} whole-window {ref:6.0f}"

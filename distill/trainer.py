@@ -242,20 +242,32 @@ class Trainer:
         return {k: torch.from_numpy(np.ascontiguousarray(v)).to(self.device)
                 for k, v in batch.items()}
 
-    def loss(self, b: dict[str, torch.Tensor], t: torch.Tensor | None = None,
-             noise_seed: int | None = None) -> tuple[torch.Tensor, dict[str, float]]:
-        if self.stage == "direct":
-            return self.direct_loss(b, t, noise_seed)
-        x0 = b["x0"]
+    def _noised(self, x0: torch.Tensor, t: torch.Tensor | None, noise_seed: int | None,
+                grid_prob: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Steps t (B,) (given, or uniform with ``grid_prob`` of them on the few-step grid
+        999/749/499/249), x_t (B, T, D) and alpha_bar_t (B, 1, 1); a fixed ``noise_seed``
+        makes validation repeatable."""
         bsz = x0.shape[0]
         gen = None
         if noise_seed is not None:
             gen = torch.Generator(device=self.device).manual_seed(noise_seed)
         if t is None:
             t = torch.randint(0, NUM_STEPS, (bsz,), device=self.device, generator=gen)
+            if grid_prob > 0:
+                grid = torch.tensor([999, 749, 499, 249], device=self.device)[
+                    torch.randint(0, 4, (bsz,), device=self.device, generator=gen)]
+                pick = torch.rand(bsz, device=self.device, generator=gen) < grid_prob
+                t = torch.where(pick, grid, t)
         noise = torch.randn(x0.shape, device=self.device, generator=gen)
         ab = self.alpha_bar[t][:, None, None]
-        x_t = ab.sqrt() * x0 + (1 - ab).sqrt() * noise
+        return t, ab.sqrt() * x0 + (1 - ab).sqrt() * noise, ab
+
+    def loss(self, b: dict[str, torch.Tensor], t: torch.Tensor | None = None,
+             noise_seed: int | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+        if self.stage == "direct":
+            return self.direct_loss(b, t, noise_seed)
+        x0 = b["x0"]
+        t, x_t, ab = self._noised(x0, t, noise_seed, grid_prob=0.0)
         kw = {}
         if self.stage == "control":
             kw = {"corners": b["corners"], "valid": b["valid"]}
@@ -285,19 +297,7 @@ class Trainer:
         positions, velocity, acceleration, planted-foot speed and a box-coverage hinge (all
         masked to real frames; no per-step weighting: x0 is predicted directly)."""
         x0 = b["x0"]
-        bsz = x0.shape[0]
-        gen = None
-        if noise_seed is not None:
-            gen = torch.Generator(device=self.device).manual_seed(noise_seed)
-        if t is None:
-            uniform = torch.randint(0, NUM_STEPS, (bsz,), device=self.device, generator=gen)
-            grid = torch.tensor([999, 749, 499, 249], device=self.device)[
-                torch.randint(0, 4, (bsz,), device=self.device, generator=gen)]
-            pick = torch.rand(bsz, device=self.device, generator=gen) < DEFAULTS["grid_prob"]
-            t = torch.where(pick, grid, uniform)
-        noise = torch.randn(x0.shape, device=self.device, generator=gen)
-        ab = self.alpha_bar[t][:, None, None]
-        x_t = ab.sqrt() * x0 + (1 - ab).sqrt() * noise
+        t, x_t, _ = self._noised(x0, t, noise_seed, grid_prob=DEFAULTS["grid_prob"])
         pred = self.net(x_t, t, b["history"], b["hist_mask"], b["text"], b["text_keep"],
                         b["corners"], b["valid"])
         m = b["frame_mask"]  # (B, T)

@@ -58,21 +58,28 @@ class DenoiserConfig:
         return cls(**{"temporal_kernel": 0, **d})
 
 
+def add_trunk(module: nn.Module, cfg: DenoiserConfig) -> None:
+    """The layers both denoisers share, set on ``module`` under the names their saved weights
+    use: in_proj (frame inputs ``[x_t, history * mask, mask]`` -> d), time_mlp, text_proj, the
+    positional table ``pos``, the blocks, ln_out and out (d -> motion features)."""
+    d = cfg.d_model
+    module.in_proj = nn.Linear(2 * cfg.motion_dim + 1, d)
+    module.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
+    module.text_proj = nn.Linear(cfg.text_dim, d)
+    module.register_buffer("pos", sinusoidal_positions(cfg.max_frames + 1, d), persistent=False)
+    module.blocks = nn.ModuleList(
+        Block(d, cfg.n_heads, cfg.ff_mult, cfg.dropout, cfg.temporal_kernel)
+        for _ in range(cfg.n_layers)
+    )
+    module.ln_out = nn.LayerNorm(d)
+    module.out = nn.Linear(d, cfg.motion_dim)
+
+
 class MotionPrior(nn.Module):
     def __init__(self, cfg: DenoiserConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        d = cfg.d_model
-        self.in_proj = nn.Linear(2 * cfg.motion_dim + 1, d)  # [x_t, history * mask, mask]
-        self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
-        self.text_proj = nn.Linear(cfg.text_dim, d)
-        self.register_buffer("pos", sinusoidal_positions(cfg.max_frames + 1, d), persistent=False)
-        self.blocks = nn.ModuleList(
-            Block(d, cfg.n_heads, cfg.ff_mult, cfg.dropout, cfg.temporal_kernel)
-            for _ in range(cfg.n_layers)
-        )
-        self.ln_out = nn.LayerNorm(d)
-        self.out = nn.Linear(d, cfg.motion_dim)
+        add_trunk(self, cfg)
         ab = torch.tensor(ALPHA_BAR, dtype=torch.float32)
         self.register_buffer("skip", ab.sqrt(), persistent=False)  # (1000,)
         self.register_buffer("scale", (1 - ab).sqrt(), persistent=False)
@@ -198,17 +205,8 @@ class BoxDenoiser(nn.Module):
             self.box_tok = nn.Linear(self.box_encoder.box_proj.out_features, d)
             self.box_xattn = nn.ModuleList(BoxCrossAttention(d, cfg.n_heads)
                                            for _ in range(cfg.n_layers))
-        self.in_proj = nn.Linear(2 * cfg.motion_dim + 1, d)  # [x_t, history * mask, mask]
         self.box_proj = nn.Linear(d_box, d)
-        self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
-        self.text_proj = nn.Linear(cfg.text_dim, d)
-        self.register_buffer("pos", sinusoidal_positions(cfg.max_frames + 1, d), persistent=False)
-        self.blocks = nn.ModuleList(
-            Block(d, cfg.n_heads, cfg.ff_mult, cfg.dropout, cfg.temporal_kernel)
-            for _ in range(cfg.n_layers)
-        )
-        self.ln_out = nn.LayerNorm(d)
-        self.out = nn.Linear(d, cfg.motion_dim)
+        add_trunk(self, cfg)
         k = binomial_kernel(max(smooth, 1))
         self.register_buffer("kernel", k.repeat(cfg.motion_dim, 1, 1), persistent=False)
 

@@ -184,6 +184,11 @@ class StreamingConfig:
     guidance: bool = True
     seed: int = 0
     max_catchup: int = 8  # most frames one window may take when frames queue up (0.4 s)
+    context: int = 0  # with history 0: box frames before the new ones given to each window
+    # (sampled afresh each time, only the new frames published; the smoothing joins them). The
+    # shipped generator.json runs history 0, context 39, smooth 0.7: a 40-frame window, the
+    # length its teacher was trained on (bench streaming: MPJPE 12.7 cm against 26.9 cm for
+    # history 8 + 1 new frame, for 13 ms more per frame)
     smooth: float = 0.0  # causal alpha-beta blend of each new frame's features with the
     # constant-velocity prediction from the last two published frames: 0 = off, else the weight
     # of the prediction (0.5: poles at |z| = 0.71, no lag on constant-velocity motion)
@@ -223,7 +228,9 @@ class StreamingGenerator:
         self.text = np.zeros(384, np.float32) if text_embedding is None else text_embedding
         self.scale = scale
         self.published: deque[np.ndarray] = deque(maxlen=cfg.history)  # world-frame features
-        span = cfg.history + max(cfg.hop, cfg.max_catchup)  # frames one window may cover
+        span = max(cfg.history, cfg.context) + max(cfg.hop, cfg.max_catchup)  # frames a
+        # window may cover
+        self.recent: deque[np.ndarray] = deque(maxlen=2)  # last published, for smoothing
         self.boxes: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=span)
         self.pending: list[tuple[int, int]] = []  # (frame_id, capture_ns) awaiting output
         # noise per timeline frame, drawn once: a frame sees the same noise in every window it
@@ -254,6 +261,7 @@ class StreamingGenerator:
 
     def reset(self) -> None:
         self.published.clear()
+        self.recent.clear()
         self.boxes.clear()
         self.noise.clear()
         self.pending.clear()
@@ -304,13 +312,14 @@ class StreamingGenerator:
                     self.dropped_frames)
         self.pending = []
         self.published.clear()
+        self.recent.clear()
         return []
 
     def _smooth(self, new: np.ndarray) -> np.ndarray:
         """Causal smoothing of new world-frame features (n, 139): each frame is blended with
         the constant-velocity prediction from the two frames before it (published or just
         smoothed). Contacts are left as generated."""
-        prev = list(self.published)[-2:]
+        prev = list(self.recent)
         out = new.astype(np.float64).copy()
         b = self.cfg.smooth
         for i in range(len(out)):
@@ -325,7 +334,10 @@ class StreamingGenerator:
         hop = len(self.pending)
         hist = np.array(self.published) if self.published else np.zeros((0, MOTION_DIM))
         h = len(hist)
-        t = h + hop
+        # history is a prefix of the window (as in training); without history, ``context``
+        # past box frames come first, sampled freely
+        n0 = h + (0 if h else min(self.cfg.context, len(self.boxes) - hop))  # first new frame
+        t = n0 + hop
         boxes = list(self.boxes)[-t:]
         corners = np.stack([b[0] for b in boxes])  # (T, 8, 8, 3)
         valid = np.stack([b[1] for b in boxes])  # (T, 8)
@@ -363,24 +375,25 @@ class StreamingGenerator:
         if not np.isfinite(feats).all():  # before guidance: its SVDs do not take NaN
             return self._drop_window()
         root, rot, contacts = features_to_motion(feats)
-        if self.cfg.guidance and v[0, h:].any():  # FK is per frame: guide the new ones only
-            root[h:], rot[h:] = guide_motion(root[h:], rot[h:], c_local[0, h:], v[0, h:],
-                                             GuidanceConfig())
-        new = motion_to_features(root[h:] + shift, rot[h:], contacts[h:])  # world frame
+        if self.cfg.guidance and v[0, n0:].any():  # FK is per frame: guide the new ones only
+            root[n0:], rot[n0:] = guide_motion(root[n0:], rot[n0:], c_local[0, n0:],
+                                               v[0, n0:], GuidanceConfig())
+        new = motion_to_features(root[n0:] + shift, rot[n0:], contacts[n0:])  # world frame
         if self.cfg.smooth > 0:
             new = self._smooth(new)
             root_w, rot_s, _ = features_to_motion(new)
-            root[h:], rot[h:] = root_w - shift, rot_s
-        pos = CANONICAL.fk(rot[h:], root[h:] + shift)[0]
-        quats = matrix_to_quat(rot[h:])
+            root[n0:], rot[n0:] = root_w - shift, rot_s
+        pos = CANONICAL.fk(rot[n0:], root[n0:] + shift)[0]
+        quats = matrix_to_quat(rot[n0:])
         if not (np.isfinite(new).all() and np.isfinite(pos).all() and np.isfinite(quats).all()):
             return self._drop_window()
         out = []
         for i, (fid, ns) in enumerate(self.pending):
             self.published.append(new[i])
+            self.recent.append(new[i])
             out.append(SkeletonOut(fid, ns, pos[i].astype(np.float32),
                                    quats[i].astype(np.float32),
-                                   (root[h + i] + shift).astype(np.float32),
+                                   (root[n0 + i] + shift).astype(np.float32),
                                    new[i, CONTACT] > 0.5))
         self.pending = []
         assert quats.shape[1] == NUM_JOINTS
