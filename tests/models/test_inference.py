@@ -142,3 +142,21 @@ def test_causal_smoothing_keeps_constant_velocity_and_damps_a_spike(
     assert np.allclose(spike[0, 135:], (line * 2 + 1.0)[135:])  # contacts as generated
     off = StreamingGenerator(OnnxDenoiser(path), _normalizer(), StreamingConfig())
     assert off.cfg.smooth == 0.0
+
+
+def test_context_windows_without_history() -> None:
+    seen: list[tuple[int, float]] = []
+
+    def den(x_t, t, history, hist_mask, text, keep, corners, valid):  # noqa: ANN001, ANN202
+        seen.append((x_t.shape[1], float(hist_mask.sum())))
+        return np.zeros_like(x_t)
+
+    gen = StreamingGenerator(den, _normalizer(), StreamingConfig(
+        history=0, context=5, steps=1, sampler="consistency", guidance=False))
+    outs = []
+    for i in range(9):
+        c, v = _box_frame(i)
+        outs += gen.push(i, i, c, v)
+    assert [o.frame_id for o in outs] == list(range(9))  # one frame published per frame
+    assert [n for n, _ in seen] == [1, 2, 3, 4, 5, 6, 6, 6, 6]  # up to context + 1 frames
+    assert all(h == 0.0 for _, h in seen)  # nothing is given as history
