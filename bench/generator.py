@@ -12,6 +12,7 @@ over ``--reps`` calls; quality (coverage, MPJPE and the rest of ``dancingbox eva
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import time
 from pathlib import Path
@@ -110,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
     win = load_windows(args.data, args.window, 1, args.windows)
     corners = np.stack([fit_boxes(p, "puppet") for p in win.positions])
     valid = np.ones(corners.shape[:3], bool)
+    if importlib.util.find_spec("torch") is None:
+        return _run_without_torch(args, win, corners, valid, rng)
     settings = [("teacher", Path(args.teacher), "ddim", [args.teacher_steps], args.teacher_reps)]
     if (Path(args.student) / "student.pt").exists():
         settings.append(("student", Path(args.student), "consistency", list(STUDENT_STEPS),
@@ -155,6 +158,41 @@ def run(args: argparse.Namespace) -> int:
     if plot:
         _plot(rows, plot)
         print(f"wrote {plot}")
+    return 0
+
+
+def _run_without_torch(args: argparse.Namespace, win, corners: np.ndarray,  # noqa: ANN001
+                       valid: np.ndarray, rng: np.random.Generator) -> int:
+    """The plain install (no torch): the runtime generator (``models/weights/generator``) on
+    onnxruntime at its own sampler and steps; no 1000-step teacher row, no torch rows."""
+    from distill.evaluate import generate, runtime_settings
+    from models.diffusion import sample_consistency, sample_ddim
+    from models.inference import WEIGHTS_DIR, OnnxDenoiser
+    from models.metrics import motion_metrics
+    from models.motion_repr import MOTION_DIM, Normalizer
+
+    folder = WEIGHTS_DIR / "generator"
+    print("bench generator: torch is not installed (pip install -e '.[train]' for the teacher "
+          "and torch rows): timing the runtime generator on onnxruntime only", flush=True)
+    sampler, steps, guidance = runtime_settings(folder)
+    fn = OnnxDenoiser(folder / "generator.onnx", threads=args.threads)
+    norm = Normalizer.load(folder / "normalizer.npz")
+    hist, mask, text, keep, c1, v1 = _inputs(args.window, rng)
+    loop = sample_consistency if sampler == "consistency" else sample_ddim
+    med, p95 = _timed(lambda: loop(lambda x, t: fn(x, t, hist, mask, text, keep, c1, v1),
+                                   (1, args.window, MOTION_DIM), steps, rng), args.reps)
+    pos = generate(fn, norm, corners, valid, win.text, steps, sampler, guidance,
+                   np.random.default_rng(0))
+    per = [motion_metrics(pos[i], win.positions[i], corners[i], valid[i])
+           for i in range(len(pos))]
+    quality = {k: float(np.nanmean([m[k] for m in per])) for k in per[0]}
+    rows = [{"model": "runtime", "steps": steps, "sampler": sampler, "backend": "onnxruntime",
+             "median_ms": med, "p95_ms": p95, **quality}]
+    print(f"runtime  {steps:5d} steps onnxruntime  median {med:9.2f} ms  p95 {p95:9.2f} ms  "
+          f"coverage {100 * quality['coverage']:5.1f} %  mpjpe {100 * quality['mpjpe_m']:5.1f} cm")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+        print(f"wrote {args.json}")
     return 0
 
 

@@ -78,3 +78,4 @@ def test_bench_streaming_end_to_end_on_a_tiny_model(tmp_path) -> None:  # noqa: 
     for key in ("mpjpe_m", "coverage", "seam_jerk", "root_err_start_m", "root_err_end_m",
                 "root_drift_m"):
         assert np.isfinite(rows[0][key]), key
+
