@@ -49,12 +49,18 @@ def _timed(fn, reps: int) -> tuple[float, float]:  # noqa: ANN001
 
 
 def _inputs(window: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
-    from distill.export import example_inputs
+    """One streaming window's conditioning (numpy, no torch): history (1, T, 139), hist_mask
+    (1, T) (history + 4 new frames), text (1, 384), text_keep (1,), corners (1, T, 6, 8, 3),
+    valid (1, T, 6)."""
+    from models.motion_repr import MOTION_DIM
 
-    ins = [x.numpy() for x in example_inputs(1, window, 6)]
-    ins[3][:] = 0.0
-    ins[3][0, : window - 4] = 1.0  # streaming: history + 4 new frames
-    return tuple(ins[2:])  # history, hist_mask, text, text_keep, corners, valid
+    hist = rng.standard_normal((1, window, MOTION_DIM)).astype(np.float32)
+    mask = np.zeros((1, window), np.float32)
+    mask[0, : window - 4] = 1.0  # streaming: history + 4 new frames
+    text = rng.standard_normal((1, 384)).astype(np.float32)
+    corners = rng.standard_normal((1, window, 6, 8, 3)).astype(np.float32)
+    return (hist, mask, text, np.ones(1, np.float32), corners,
+            np.ones((1, window, 6), bool))
 
 
 def _backend_fns(folder: Path, threads: int, kind: str) -> dict:

@@ -19,6 +19,9 @@ def test_bench_generator_without_torch_still_writes_its_json(tmp_path, monkeypat
     meta = {"name": "v0", "text": "walk", "source": "fixture", "split": "val"}
     write_info(data, 20.0, {"val": write_split(data, "val", [g.matrix_to_quat(loc)], [root],
                                                [meta])}, {})
+    import sys
+
+    monkeypatch.setitem(sys.modules, "torch", None)  # a new `import torch` fails, as without it
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name, *a: None if name == "torch" else real(name, *a))
