@@ -107,10 +107,9 @@ def _backend_fns(folder: Path, threads: int, kind: str) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from distill.evaluate import generate, load_windows
+    from distill.evaluate import load_windows
     from distill.proxy_boxes import fit_boxes
     from models.diffusion import sample_consistency, sample_ddim
-    from models.metrics import motion_metrics
     from models.motion_repr import MOTION_DIM, Normalizer
 
     rng = np.random.default_rng(0)
@@ -140,11 +139,7 @@ def run(args: argparse.Namespace) -> int:
 
                 med, p95 = _timed(one_window, reps)
                 if quality is None:  # quality does not depend on the backend (1e-4 agreement)
-                    pos = generate(fn, norm, corners, valid, win.text, steps, sampler, True,
-                                   np.random.default_rng(0))
-                    per = [motion_metrics(pos[i], win.positions[i], corners[i], valid[i])
-                           for i in range(len(pos))]
-                    quality = {k: float(np.nanmean([m[k] for m in per])) for k in per[0]}
+                    quality = _quality(fn, norm, win, corners, valid, steps, sampler, True)
                 rows.append({"model": model, "steps": steps, "backend": backend,
                              "median_ms": med, "p95_ms": p95, **quality})
                 print(f"{model:8s} {steps:5d} steps {backend:12s} median {med:9.2f} ms  "
@@ -167,14 +162,26 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _quality(fn, norm, win, corners: np.ndarray, valid: np.ndarray, steps: int,  # noqa: ANN001
+             sampler: str, guidance: bool) -> dict[str, float]:
+    """``dancingbox eval``'s figures (mean over the val windows) of one sampler setting."""
+    from distill.evaluate import generate
+    from models.metrics import motion_metrics
+
+    pos = generate(fn, norm, corners, valid, win.text, steps, sampler, guidance,
+                   np.random.default_rng(0))
+    per = [motion_metrics(pos[i], win.positions[i], corners[i], valid[i])
+           for i in range(len(pos))]
+    return {k: float(np.nanmean([m[k] for m in per])) for k in per[0]}
+
+
 def _run_without_torch(args: argparse.Namespace, win, corners: np.ndarray,  # noqa: ANN001
                        valid: np.ndarray, rng: np.random.Generator) -> int:
     """The plain install (no torch): the runtime generator (``models/weights/generator``) on
     onnxruntime at its own sampler and steps; no 1000-step teacher row, no torch rows."""
-    from distill.evaluate import generate, runtime_settings
+    from distill.evaluate import runtime_settings
     from models.diffusion import sample_consistency, sample_ddim
     from models.inference import WEIGHTS_DIR, OnnxDenoiser
-    from models.metrics import motion_metrics
     from models.motion_repr import MOTION_DIM, Normalizer
 
     folder = WEIGHTS_DIR / "generator"
@@ -187,11 +194,7 @@ def _run_without_torch(args: argparse.Namespace, win, corners: np.ndarray,  # no
     loop = sample_consistency if sampler == "consistency" else sample_ddim
     med, p95 = _timed(lambda: loop(lambda x, t: fn(x, t, hist, mask, text, keep, c1, v1),
                                    (1, args.window, MOTION_DIM), steps, rng), args.reps)
-    pos = generate(fn, norm, corners, valid, win.text, steps, sampler, guidance,
-                   np.random.default_rng(0))
-    per = [motion_metrics(pos[i], win.positions[i], corners[i], valid[i])
-           for i in range(len(pos))]
-    quality = {k: float(np.nanmean([m[k] for m in per])) for k in per[0]}
+    quality = _quality(fn, norm, win, corners, valid, steps, sampler, guidance)
     rows = [{"model": "runtime", "steps": steps, "sampler": sampler, "backend": "onnxruntime",
              "median_ms": med, "p95_ms": p95, **quality}]
     print(f"runtime  {steps:5d} steps onnxruntime  median {med:9.2f} ms  p95 {p95:9.2f} ms  "

@@ -281,11 +281,9 @@ def runtime_settings(model_dir: Path) -> tuple[str, int, bool]:
     """(sampler, steps, guidance) the live runtime uses with this model folder: its
     ``generator.json`` streaming block over :class:`models.inference.StreamingConfig`'s
     defaults (what ``StreamingGenerator.load`` does)."""
-    from models.inference import StreamingConfig
+    from models.inference import streaming_config
 
-    meta_path = model_dir / "generator.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-    cfg = StreamingConfig(**meta.get("streaming", {}))
+    cfg = streaming_config(model_dir)
     return cfg.sampler, cfg.steps, cfg.guidance
 
 

@@ -214,6 +214,20 @@ def load_normalizer(path: Path) -> Normalizer:
     return norm
 
 
+def streaming_config(model_dir: str | Path, overrides: dict | None = None) -> StreamingConfig:
+    """The runtime settings of a generator folder: its ``generator.json`` ``streaming`` block
+    (and ``overrides``) over the :class:`StreamingConfig` defaults; ModelFileError naming the
+    file when they do not parse."""
+    meta_path = Path(model_dir) / "generator.json"
+    try:
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        return StreamingConfig(**{**meta.get("streaming", {}), **(overrides or {})})
+    except (ValueError, TypeError, AttributeError) as e:
+        raise ModelFileError(f"generator settings {meta_path}: {type(e).__name__}: {e} "
+                             f"(expected {{\"streaming\": {{{', '.join(_STREAMING)}}}}})"
+                             ) from None
+
+
 class StreamingGenerator:
     """Box frames in (one by one), skeleton frames out; published frames are never changed."""
 
@@ -227,10 +241,11 @@ class StreamingGenerator:
         self.rng = np.random.default_rng(cfg.seed)
         self.text = np.zeros(384, np.float32) if text_embedding is None else text_embedding
         self.scale = scale
-        self.published: deque[np.ndarray] = deque(maxlen=cfg.history)  # world-frame features
+        # world-frame features of the last published frames: the history, and at least the two
+        # the smoothing predicts from
+        self.published: deque[np.ndarray] = deque(maxlen=max(cfg.history, 2))
         span = max(cfg.history, cfg.context) + max(cfg.hop, cfg.max_catchup)  # frames a
         # window may cover
-        self.recent: deque[np.ndarray] = deque(maxlen=2)  # last published, for smoothing
         self.boxes: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=span)
         self.pending: list[tuple[int, int]] = []  # (frame_id, capture_ns) awaiting output
         # noise per timeline frame, drawn once: a frame sees the same noise in every window it
@@ -245,14 +260,7 @@ class StreamingGenerator:
         """From a folder with ``generator.onnx``, ``normalizer.npz`` and ``generator.json``;
         ``threads``: onnxruntime intra-op threads."""
         d = Path(model_dir)
-        meta_path = d / "generator.json"
-        try:
-            meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-            cfg = StreamingConfig(**{**meta.get("streaming", {}), **kw.pop("cfg", {})})
-        except (ValueError, TypeError, AttributeError) as e:
-            raise ModelFileError(f"generator settings {meta_path}: {type(e).__name__}: {e} "
-                                 f"(expected {{\"streaming\": {{{', '.join(_STREAMING)}}}}})"
-                                 ) from None
+        cfg = streaming_config(d, kw.pop("cfg", {}))
         return StreamingGenerator(OnnxDenoiser(d / "generator.onnx", threads=threads),
                                   load_normalizer(d / "normalizer.npz"), cfg, **kw)
 
@@ -261,7 +269,6 @@ class StreamingGenerator:
 
     def reset(self) -> None:
         self.published.clear()
-        self.recent.clear()
         self.boxes.clear()
         self.noise.clear()
         self.pending.clear()
@@ -312,14 +319,13 @@ class StreamingGenerator:
                     self.dropped_frames)
         self.pending = []
         self.published.clear()
-        self.recent.clear()
         return []
 
     def _smooth(self, new: np.ndarray) -> np.ndarray:
         """Causal smoothing of new world-frame features (n, 139): each frame is blended with
         the constant-velocity prediction from the two frames before it (published or just
         smoothed). Contacts are left as generated."""
-        prev = list(self.recent)
+        prev = list(self.published)[-2:]
         out = new.astype(np.float64).copy()
         b = self.cfg.smooth
         for i in range(len(out)):
@@ -332,7 +338,8 @@ class StreamingGenerator:
 
     def _generate(self) -> list[SkeletonOut]:
         hop = len(self.pending)
-        hist = np.array(self.published) if self.published else np.zeros((0, MOTION_DIM))
+        hist = np.array(list(self.published)[-self.cfg.history:]) if (
+            self.cfg.history and self.published) else np.zeros((0, MOTION_DIM))
         h = len(hist)
         # history is a prefix of the window (as in training); without history, ``context``
         # past box frames come first, sampled freely
@@ -390,7 +397,6 @@ class StreamingGenerator:
         out = []
         for i, (fid, ns) in enumerate(self.pending):
             self.published.append(new[i])
-            self.recent.append(new[i])
             out.append(SkeletonOut(fid, ns, pos[i].astype(np.float32),
                                    quats[i].astype(np.float32),
                                    (root[n0 + i] + shift).astype(np.float32),

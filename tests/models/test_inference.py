@@ -134,7 +134,7 @@ def test_causal_smoothing_keeps_constant_velocity_and_damps_a_spike(
     _, path = small_onnx
     gen = StreamingGenerator(OnnxDenoiser(path), _normalizer(), StreamingConfig(smooth=0.7))
     line = np.linspace(0, 1, MOTION_DIM, dtype=np.float32)
-    gen.recent.extend([line * 0, line * 1])
+    gen.published.extend([line * 0, line * 1])
     on_line = gen._smooth((line * 2)[None])
     assert np.allclose(on_line, line * 2, atol=1e-6)  # no lag on constant velocity
     spike = gen._smooth((line * 2 + 1.0)[None])
