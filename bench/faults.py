@@ -39,7 +39,7 @@ from typing import Any
 
 from bench.monitor import alive, children_of
 
-STAGES = ("capture", "track", "box", "generator", "publish", "record")
+STAGES = ("capture", "track", "generator", "publish", "record")  # the standard graph's
 RESTART_GOAL_MS = 1000.0  # the issue: restarted within 1 s
 LOSS_GOAL_MS = 1000.0  # a recording loses at most the last second
 

@@ -1,12 +1,14 @@
 """``dancingbox bench latency``: end-to-end latency of the live graph on your own setup.
 
-Runs the full live graph (capture -> track -> box -> generator -> publish, the same stages and
+Runs the full live graph (capture -> track -> generator -> publish, the same stages and
 processes as ``dancingbox live``) on a source for ``--seconds`` and reports
 
 * glass-to-skeleton latency (p50/p95/p99/max; glass-to-boxes when no generator model exists),
   and the same for the camera-rate ``boxes_cam`` and the 20 fps ``boxes`` streams;
 * per stage: latency (queueing + processing + transport, from the message stamps: see
-  :mod:`rt.latency`) and processing time alone (``process_ms``);
+  :mod:`rt.latency`), processing time alone (``process_ms``: wall time per message) and the
+  CPU time of that processing (``process_cpu_ms``; wall minus CPU = waiting for a core), and
+  the track stage's own steps (``steps_ms``: track, segment, lift, boxes, window, total);
 * fps: the source's (frames rendered or grabbed), the graph's input (frames the capture
   stage published) and every output stream's;
 * drops per stage (stale frames skipped by newest-wins inputs, frames the source dropped
@@ -234,6 +236,7 @@ def bench_report(args: argparse.Namespace, report: dict[str, Any], watch: dict[s
                                    if unavailable else {}),
         **glass,
         "stages_ms": report["stages_ms"], "process_ms": report.get("proc_ms", {}),
+        "process_cpu_ms": report.get("cpu_ms", {}), "steps_ms": report.get("steps_ms", {}),
         "fps": fps, "drops": drops, "processes": mon.to_json(),
         "restarts": report.get("restarts", []), "machine": machine(),
         # (s since start, glass-to-output ms) per frame: the headline, and the 20 fps boxes

@@ -1,6 +1,6 @@
 """``dancingbox bench soak``: a long run of the live graph; does latency drift, does memory grow?
 
-Runs the same graph as ``dancingbox bench latency`` (capture -> track -> box -> generator ->
+Runs the same graph as ``dancingbox bench latency`` (capture -> track -> generator ->
 publish, one process each) once for ``--minutes``, counted from the first output, and cuts the
 run into ``--bucket-s`` buckets on that clock. Each bucket prints a progress line (elapsed,
 the bucket's glass-to-output p50/p95, output fps, drops, the machine's load, current RSS per
@@ -18,7 +18,7 @@ report every 0.5 s: exact to about one report per bucket).
   (a leak, a growing queue) moves every late bucket, so the median of three still shows it,
   while one noisy bucket at either end cannot. For a linear trend over n warm buckets it sees
   (n - k) / (n - 1) of the drift (6/8 for a 10-minute run); the simple one is reported beside.
-* **RSS per process** (capture, track, box, generator, publish, and this command itself, the
+* **RSS per process** (capture, track, generator, publish, and this command itself, the
   ``supervisor``): the current resident set (``VmRSS``) every ``--rss-every-s`` seconds. Per
   process: first sample after the warm-up, last, max, growth = last - first, and the
   least-squares slope (MB/min) over the samples after the warm-up. MB here are MiB (the

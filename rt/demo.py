@@ -2,7 +2,7 @@
 
 The synthetic scene knows where its parts are, so the demo clicks each part at the most
 interior pixel of its ground-truth mask in frame 0 (the distance transform's maximum), runs
-the live graph (capture -> track -> box -> generator -> publish, plus the recorder) for
+the live graph (capture -> track -> generator -> publish, plus the recorder) for
 ``--seconds`` (default 15) in real time at 30 fps, prints the latency summary (the
 ``glass-to-skeleton`` line, or ``glass-to-boxes`` while no generator model exists), then
 turns the recording into ``preview.mp4``, ``boxes.npz``/``boxes.json`` and (with a

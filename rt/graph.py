@@ -2,9 +2,15 @@
 
 ::
 
-    capture --video--> track --boxes_cam--> box --boxes (20 fps)--> generator --skeleton--> publish
-                         |--tracks, masks                             (absent without a model)
+    capture --video--> track --boxes (20 fps)--> generator --skeleton--> publish
+                         |--boxes_cam, tracks, masks  (absent without a model)
     record <-- video, masks, tracks, boxes_cam, boxes, skeleton, control      (when recording)
+
+The track stage (kind ``track_boxes``) also resamples its camera-rate boxes onto the
+generator's 20 fps grid, which a separate ``box`` stage did before: on a 2-core machine every
+process on the way to the skeleton is one more wake-up to wait for, and one more message hop.
+It skips the camera frames the grid does not need (two in three are processed at 30 fps in).
+A ``--config`` that defines its own ``box`` stage gets the plain ``track`` kind instead.
 
 Sockets (ipc in a private run dir, or tcp on 127.0.0.1 with ``--transport tcp``): one PUB
 per stream (``video.sock``, ``boxes_cam.sock``, ``tracks.sock``, ``masks.sock``,
@@ -101,6 +107,8 @@ def publish_params(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+#: The generator's box rate: the grid the track stage resamples to.
+BOX_FPS = 20.0
 #: CPU priority of the recorder (``nice``): below the stages on the way to the skeleton.
 RECORD_NICE = 5
 #: Seconds the recorder may spend at stop on what still waits in its inputs (the supervisor
@@ -112,13 +120,15 @@ def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
                     part_names: list[str], generator: bool, model_dir: str | None = None,
                     record: dict[str, Any] | None = None, bvh: str | None = None,
                     depth: bool = True, window_delay: int | None = None) -> list[StageConfig]:
-    track: dict[str, Any] = {"camera": camera, "part_names": part_names, "use_depth": depth}
+    track: dict[str, Any] = {"camera": camera, "part_names": part_names, "use_depth": depth,
+                             "fps": BOX_FPS}
     if window_delay is not None:
         track["window_delay"] = window_delay
     stages = [
         StageConfig("capture", "capture", {**source, "depth": depth, "realtime": True}),
-        StageConfig("track", "track", track),
-        StageConfig("box", "box", {"fps": 20.0}),
+        # the box stage's resampling runs in the track process (kind track_boxes), which
+        # also skips the camera frames the 20 fps grid does not need (rt.stages.track_stage)
+        StageConfig("track", "track_boxes", track),
     ]
     if generator:
         stages.append(StageConfig("generator", "generator",
@@ -133,12 +143,22 @@ def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
     return stages
 
 
+def _plain_track(stage: StageConfig) -> StageConfig:
+    """The standard track stage without its resampling (a config brings a box stage)."""
+    if stage.kind != "track_boxes":
+        return stage
+    params = {k: v for k, v in stage.params.items() if k not in ("fps", "skip")}
+    return StageConfig(stage.name, "track", params, stage.remote, stage.restart)
+
+
 def graph_config(args: argparse.Namespace, stages: list[StageConfig]) -> GraphConfig:
     """The TOML config (if any) with the flags applied on top, and ``stages`` for every stage
     the config does not define itself."""
     cfg = load_config(args.config) if getattr(args, "config", None) else GraphConfig()
     have = {s.name for s in cfg.stages}
-    cfg.stages = [*cfg.stages, *(s for s in stages if s.name not in have)]
+    own_boxes = any(s.kind == "box" for s in cfg.stages)
+    cfg.stages = [*cfg.stages, *(_plain_track(s) if own_boxes else s for s in stages
+                                 if s.name not in have)]
     for flag, attr in (("transport", "transport"), ("host", "host"),
                        ("curve_keys", "curve_keys"), ("control", "control")):
         value = getattr(args, flag, None)
@@ -179,6 +199,17 @@ def print_summary(report: dict[str, Any], outputs: list[str], unavailable: dict[
     if stages:
         print("per stage ms (p50/p95): " + ", ".join(
             f"{k} {v['p50']:.1f}/{v['p95']:.1f}" for k, v in stages.items() if v["n"]),
+            file=out)
+    cpu = report.get("cpu_ms", {})
+    work = report.get("proc_ms", {})
+    if work:
+        print("processing per message ms, wall (CPU) p50/p95: " + ", ".join(
+            f"{k} {v['p50']:.1f}/{v['p95']:.1f} ({cpu[k]['p50']:.1f}/{cpu[k]['p95']:.1f})"
+            if k in cpu and cpu[k]["n"] else f"{k} {v['p50']:.1f}/{v['p95']:.1f}"
+            for k, v in work.items() if v["n"]), file=out)
+    for stage, steps in report.get("steps_ms", {}).items():
+        print(f"{stage} steps ms (p50/p95): " + ", ".join(
+            f"{k} {v['p50']:.1f}/{v['p95']:.1f}" for k, v in steps.items() if v["n"]),
             file=out)
     fps = report.get("fps", {})
     if fps:

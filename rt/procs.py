@@ -15,6 +15,10 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+#: Thread-pool sizes every stage starts with (unless the environment sets them): OpenCV,
+#: OpenMP and the BLAS numpy links (see rt.runner, "Threads").
+THREAD_VARS = ("OPENCV_FOR_THREADS_NUM", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+               "MKL_NUM_THREADS")
 #: Seconds a stage gets to close (flush a recording, write a BVH) after SIGTERM.
 STOP_GRACE_S = 3.0
 
@@ -23,7 +27,8 @@ def spawn_stage(spec_json: str) -> subprocess.Popen:
     env = dict(os.environ)
     paths = [p or os.getcwd() for p in sys.path if p == "" or Path(p).is_dir()]
     env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
-    env.setdefault("OMP_NUM_THREADS", "1")  # stages share 2 cores: no thread oversubscription
+    for var in THREAD_VARS:  # stages share the cores: one thread per pool (rt.runner)
+        env.setdefault(var, "1")
     proc = subprocess.Popen([sys.executable, "-m", "rt.runner"], stdin=subprocess.PIPE,
                             env=env, start_new_session=True)
     try:

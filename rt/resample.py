@@ -18,6 +18,11 @@ frames) for every instant between two frames. Such an instant is not emitted aga
 next frame comes. Its latency is still counted from the instant it depicts, so it is lower
 by up to ``lead_s`` than the frame's: the pose shown is the predicted one.
 
+:meth:`Resampler.due` says whether a frame taken at a given instant would emit anything new:
+the live track stage skips (does not process) the camera frames that would not, so at 30 fps
+in and 20 fps out it processes two frames in three (the one at or after each grid instant, or
+up to ``lead_s`` before it) and leaves the CPU time of the third to the other stages.
+
 Each output BoxFrame: ``capture_ns`` = the grid instant (the moment it depicts, so latency is
 measured from there); ``frame_id`` = a's frame id (the camera frame at or before the
 instant), b's when t >= b; ``stamps`` = b's (the frame whose arrival produced it).
@@ -94,6 +99,16 @@ class Resampler:
 
     def _instant(self, n: int) -> int:
         return self.t0 + round(n * self.period_ns)
+
+    def due(self, capture_ns: int) -> bool:
+        """Would a frame taken at ``capture_ns`` emit a grid instant not emitted yet (or start
+        the grid)? False for a frame :meth:`push` would ignore (not newer than the last)."""
+        a = self.prev
+        if a is None or capture_ns - a.capture_ns > self.max_gap_ns:
+            return True
+        if capture_ns <= a.capture_ns:
+            return False
+        return self._instant(self.n) <= capture_ns + self.lead_ns
 
     def push(self, b: BoxFrame) -> list[BoxFrame]:
         a = self.prev

@@ -14,7 +14,19 @@ hand on another machine. The process
   (``PR_SET_PDEATHSIG`` on Linux, plus a watcher thread polling ``os.getppid()``).
 
 Reports are msgpack maps (no pickle): ``{"t": "report", "stage", "pid", "hello",
-"counters": {str: int}, "proc_ms": [float], "snapshot": map | nil, "error": str}``.
+"counters": {str: int}, "proc_ms": [float], "cpu_ms": [float], "steps_ms": {str: [float]},
+"snapshot": map | nil, "error": str}``: ``proc_ms`` is the wall time of each ``process`` call,
+``cpu_ms`` the CPU time the process spent in it (all its threads; wall minus CPU is time spent
+waiting for a core), ``steps_ms`` the worker's own per-step wall times
+(:meth:`rt.worker.Worker.take_steps`, e.g. the track stage's segment / boxes / window).
+
+Threads: :func:`rt.procs.spawn_stage` starts every stage with OpenCV's, OpenMP's and BLAS's
+thread pools at one thread (``OPENCV_FOR_THREADS_NUM``, ``OMP_NUM_THREADS``,
+``OPENBLAS_NUM_THREADS``, unless the environment sets them): the stages are separate processes
+sharing a few cores, and a pool per process as wide as the machine makes them pre-empt one
+another inside every parallel loop (measured: the capture chain took 17 % more CPU per frame
+with OpenCV's 2 threads than with 1 on this 2-core machine). Stage param ``cv_threads``
+overrides OpenCV's for one stage.
 """
 
 from __future__ import annotations
@@ -47,6 +59,8 @@ MAX_SPEC_BYTES = 1 << 20
 MAX_REPORT_BYTES = 256 << 10
 #: Processing times kept between two reports (the report sends them all).
 MAX_PROC_SAMPLES = 256
+#: Steps a worker may report per report (names) -- the track stage has about six.
+MAX_STEPS = 32
 #: Remembered control ids (replays of older ones are ignored).
 MAX_SEEN_CONTROLS = 4096
 
@@ -107,6 +121,10 @@ def encode_report(report: dict[str, Any]) -> bytes:
     return msgpack.packb(report, use_bin_type=True)
 
 
+def _ms(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v < math.inf
+
+
 def decode_report(data: bytes) -> dict[str, Any]:
     """Bounded decode of a stage report; raises ValueError naming what is wrong."""
     if len(data) > MAX_REPORT_BYTES:
@@ -129,6 +147,14 @@ def decode_report(data: bytes) -> dict[str, Any]:
             isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v < math.inf
             for v in proc):
         raise ValueError("report: proc_ms must be a list of finite numbers >= 0")
+    cpu = rep.get("cpu_ms", [])
+    if not isinstance(cpu, list) or not all(_ms(v) for v in cpu):
+        raise ValueError("report: cpu_ms must be a list of finite numbers >= 0")
+    steps = rep.get("steps_ms", {})
+    if not isinstance(steps, dict) or len(steps) > MAX_STEPS or not all(
+            isinstance(k, str) and isinstance(v, list) and all(_ms(x) for x in v)
+            for k, v in steps.items()):
+        raise ValueError("report: steps_ms must map str -> list of finite numbers >= 0")
     if rep.get("snapshot") is not None and not isinstance(rep["snapshot"], dict):
         raise ValueError("report: snapshot must be a map or nil")
     return rep
@@ -183,6 +209,7 @@ class StageProcess:
         self.seen_set: set[int] = set()
         self.control_floor = -1  # control ids up to this were applied before a restart
         self.proc_ms: list[float] = []
+        self.cpu_ms: list[float] = []
         self.errors = 0
         self.last_error = ""
 
@@ -244,12 +271,23 @@ class StageProcess:
             snap = {**snap, "_control_floor": max(self.seen, default=self.control_floor)}
         rep = {"t": "report", "stage": self.spec.name, "pid": os.getpid(), "hello": hello,
                "counters": self.counters(), "proc_ms": self.proc_ms[-MAX_PROC_SAMPLES:],
+               "cpu_ms": self.cpu_ms[-MAX_PROC_SAMPLES:], "steps_ms": self._steps(),
                "snapshot": snap, "error": self.last_error}
         self.proc_ms = []
+        self.cpu_ms = []
         try:
             self.stats.send(encode_report(rep), zmq.NOBLOCK)
         except zmq.Again:
             pass  # the supervisor is busy or gone; the next report carries the counters
+
+    def _steps(self) -> dict[str, list[float]]:
+        try:
+            steps = self.worker.take_steps()
+        except Exception as e:  # noqa: BLE001 - a broken step timer must not stop the stage
+            self._error(f"take_steps: {type(e).__name__}: {e}")
+            return {}
+        return {str(k): [float(x) for x in v[-MAX_PROC_SAMPLES:]]
+                for k, v in list(steps.items())[:MAX_STEPS]}
 
     def _error(self, text: str) -> None:
         self.errors += 1
@@ -287,6 +325,8 @@ class StageProcess:
     def run(self) -> int:
         spec = self.spec
         _lower_priority(spec.params.get("nice"), spec.name)
+        if spec.params.get("cv_threads") is not None:
+            _cv_threads(spec.params["cv_threads"], spec.name)
         self._open_sockets()
         ctx = WorkerContext(spec.name, dict(spec.params))
         try:
@@ -365,14 +405,29 @@ class StageProcess:
                         break  # stopping: the rest of a drained batch is not worth the wait
                     if not isinstance(msg, DataMessage):
                         continue
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     self._guard(lambda m=msg, s=inlet.name: self.worker.process(s, m),
                                 f"process {inlet.name}")
                     self.proc_ms.append((time.perf_counter() - t0) * 1e3)
+                    self.cpu_ms.append((time.process_time() - c0) * 1e3)
             self._guard(self.worker.tick, "tick")
             if time.monotonic() >= next_report:
                 next_report = time.monotonic() + self.spec.report_s
                 self.report()
+
+
+def _cv_threads(n: Any, stage: str) -> None:
+    """Stage param ``cv_threads``: OpenCV's thread pool size in this process (module
+    docstring; 0: every loop in the calling thread)."""
+    try:
+        import cv2
+    except ImportError:
+        log.warning("stage %s: cv_threads given but OpenCV is not installed", stage)
+        return
+    try:
+        cv2.setNumThreads(max(int(n), 0))
+    except (TypeError, ValueError) as e:
+        log.warning("stage %s: cv_threads %r not applied: %s", stage, n, e)
 
 
 def _lower_priority(nice: Any, stage: str) -> None:

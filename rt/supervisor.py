@@ -77,6 +77,8 @@ class _Child:
     restarts: int = 0
     ended: bool = False
     proc_ms: Series = field(default_factory=Series)
+    cpu_ms: Series = field(default_factory=Series)
+    steps_ms: dict[str, Series] = field(default_factory=dict)
     pending: RestartEvent | None = None
     error: str = ""  # the last error its reports named
 
@@ -306,6 +308,12 @@ class Supervisor:
             child.ended = bool(counters.get("ended", 0))
             for ms in rep["proc_ms"]:
                 child.proc_ms.add(float(ms), now, self.report.t0)
+            for ms in rep.get("cpu_ms", []):
+                child.cpu_ms.add(float(ms), now, self.report.t0)
+            for step, values in rep.get("steps_ms", {}).items():
+                series = child.steps_ms.setdefault(step, Series())
+                for ms in values:
+                    series.add(float(ms), now, self.report.t0)
             if rep.get("snapshot") is not None:
                 child.snapshot = rep["snapshot"]
 
@@ -392,5 +400,9 @@ class Supervisor:
                                                   if o not in self.outputs])
         rep["proc_ms"] = {n: c.proc_ms.summary() for n, c in self.children.items()
                           if c.proc_ms.values}
+        rep["cpu_ms"] = {n: c.cpu_ms.summary() for n, c in self.children.items()
+                         if c.cpu_ms.values}
+        rep["steps_ms"] = {n: {k: v.summary() for k, v in c.steps_ms.items()}
+                           for n, c in self.children.items() if c.steps_ms}
         rep["restarts"] = [e.to_json() for e in self.events]
         return rep

@@ -18,6 +18,9 @@ its outputs (stream names), and implements ``open -> process -> close``:
   msgpack-able dict (sent to the supervisor every report); a restarted worker gets the last
   one in ``restore`` before its first message.
 * ``counters()``: extra integers for the report (e.g. a source's own drops).
+* ``take_steps()``: the worker's per-step wall times (ms) since the last call, by step name
+  (the track stage: its pipeline's ``stage_ms``), for the report's breakdown of where a
+  stage's processing time goes; the runner calls it once per report.
 
 The same worker object runs in a stage process (:mod:`rt.runner`, over ZeroMQ) and in-process
 for offline replay (:mod:`rt.offline`), so live and offline share one code path.
@@ -101,6 +104,9 @@ class Worker:
     def counters(self) -> dict[str, int]:
         return {}
 
+    def take_steps(self) -> dict[str, list[float]]:
+        return {}
+
     @property
     def ended(self) -> bool:
         """Sources: True once a finite stream is exhausted (the stage then idles)."""
@@ -130,6 +136,7 @@ def load_worker(kind: str) -> type[Worker]:
 STAGE_KINDS: dict[str, str] = {
     "capture": "rt.stages.capture_stage:CaptureWorker",
     "track": "rt.stages.track_stage:TrackWorker",
+    "track_boxes": "rt.stages.track_stage:TrackBoxWorker",
     "box": "rt.stages.box_stage:BoxWorker",
     "generator": "rt.stages.generator_stage:GeneratorWorker",
     "publish": "rt.stages.publish_stage:PublishWorker",

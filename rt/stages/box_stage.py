@@ -20,7 +20,7 @@ the generator.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any, ClassVar
 
 import numpy as np
@@ -32,21 +32,22 @@ from rt.worker import Emit, Input, Worker
 MAX_COORD_M = 100.0  # the capture world is a room around the camera; further = a diverged fit
 LOG_FIRST = 5  # log the first few implausible boxes, then every 100th
 
-class BoxWorker(Worker):
-    INPUTS: ClassVar[dict[str, Input]] = {"boxes_cam": Input("all")}
-    OUTPUTS: ClassVar[tuple[str, ...]] = ("boxes",)
+class BoxResampling:
+    """The box stage's work, for whichever stage runs it (this one, or the track stage's
+    ``track_boxes`` kind, which resamples in its own process): implausible boxes marked
+    missing (module docstring), then :class:`rt.resample.Resampler`.
 
-    def __init__(self, **params: Any) -> None:
-        super().__init__(**params)
+    params: ``fps``, ``max_gap_s``, ``lead_ms`` (module docstring); ``log``: a line logger."""
+
+    def __init__(self, params: dict[str, Any], log: Callable[[str], None]) -> None:
         self.resampler = Resampler(float(params.get("fps", DEFAULT_FPS)),
                                    float(params.get("max_gap_s", MAX_GAP_S)),
                                    float(params.get("lead_ms", DEFAULT_LEAD_S * 1e3)) / 1e3)
+        self.log = log
         self.implausible = 0
 
-    def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
-        if not isinstance(msg, BoxFrame):
-            return ()
-        return [("boxes", b) for b in self.resampler.push(self._plausible(msg))]
+    def push(self, msg: BoxFrame) -> list[BoxFrame]:
+        return self.resampler.push(self._plausible(msg))
 
     def _plausible(self, msg: BoxFrame) -> BoxFrame:
         """msg with valid boxes beyond MAX_COORD_M marked missing (module docstring)."""
@@ -61,11 +62,36 @@ class BoxWorker(Worker):
                          f"{MAX_COORD_M:g} m): marked missing (#{self.implausible})")
         return dataclasses.replace(msg, valid=msg.valid & ~far)
 
+    def reset(self) -> None:
+        self.resampler.reset()
+
+    def counters(self) -> dict[str, int]:
+        r = self.resampler
+        return {"out_of_order": r.ignored, "gaps": r.gaps, "implausible_boxes": self.implausible,
+                "predicted": r.predicted}
+
+
+class BoxWorker(Worker):
+    INPUTS: ClassVar[dict[str, Input]] = {"boxes_cam": Input("all")}
+    OUTPUTS: ClassVar[tuple[str, ...]] = ("boxes",)
+
+    def __init__(self, **params: Any) -> None:
+        super().__init__(**params)
+        self.boxes = BoxResampling(params, self.log)
+
+    @property
+    def resampler(self) -> Resampler:
+        return self.boxes.resampler
+
+    def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
+        if not isinstance(msg, BoxFrame):
+            return ()
+        return [("boxes", b) for b in self.boxes.push(msg)]
+
     def on_control(self, msg: ControlMessage) -> Iterable[Emit]:
         if isinstance(msg, Reset):
-            self.resampler.reset()
+            self.boxes.reset()
         return ()
 
     def counters(self) -> dict[str, int]:
-        return {"out_of_order": self.resampler.ignored, "gaps": self.resampler.gaps,
-                "implausible_boxes": self.implausible, "predicted": self.resampler.predicted}
+        return self.boxes.counters()

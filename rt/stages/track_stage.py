@@ -77,6 +77,7 @@ class TrackWorker(Worker):
         self.pipe = None
         self.part_ids: list[int] = []  # pipeline index -> UI part index
         self.last_frame_id = -1
+        self.steps: dict[str, list[float]] = {}  # pipeline step -> wall ms per frame
         self.stats = {"unprompted": 0, "stale_clicks": 0, "negative_clicks": 0,
                       "bad_clicks": 0, "warnings": 0, "prompts": 0, "nonfinite_boxes": 0}
 
@@ -165,14 +166,7 @@ class TrackWorker(Worker):
     def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
         if not isinstance(msg, VideoFrame):
             return ()
-        from rt.sources import camera_from_dict
-
-        intr, wfc = camera_from_dict(self.camera)
-        frame = message_to_frame(msg, intr, wfc)
-        self.ring[msg.frame_id] = (msg.stamps, frame)
-        while len(self.ring) > self.ring_size:
-            self.ring.popitem(last=False)
-        self.last_frame_id = msg.frame_id
+        frame = self._remember(msg)
         outs: list[Emit] = []
         done_here = False
         if self.restored is not None:
@@ -205,8 +199,29 @@ class TrackWorker(Worker):
             self.stats["unprompted"] += 1
             return outs
         if not done_here:
-            outs += self._emit(self.pipe.process(frame))
+            res = self.pipe.process(frame)
+            for step, ms in res.stage_ms.items():
+                self.steps.setdefault(step, []).append(ms)
+            outs += self._emit(res)
         return outs
+
+    def _remember(self, msg: VideoFrame):  # noqa: ANN202 - a CapturedFrame
+        """msg as a CapturedFrame, kept in the ring of recent frames (for clicks)."""
+        from rt.sources import camera_from_dict
+
+        intr, wfc = camera_from_dict(self.camera)
+        frame = message_to_frame(msg, intr, wfc)
+        self.ring[msg.frame_id] = (msg.stamps, frame)
+        while len(self.ring) > self.ring_size:
+            self.ring.popitem(last=False)
+        self.last_frame_id = msg.frame_id
+        return frame
+
+    def take_steps(self) -> dict[str, list[float]]:
+        """The pipeline's per-step wall times (``CaptureResult.stage_ms``: track, segment,
+        lift, boxes, window, total) of the frames processed since the last call."""
+        steps, self.steps = self.steps, {}
+        return steps
 
     def _emit(self, res) -> list[Emit]:  # noqa: ANN001 - CaptureResult
         ids = np.array(self.part_ids + list(range(len(self.part_ids), 8)))[:8]
@@ -284,3 +299,66 @@ class TrackWorker(Worker):
 
     def counters(self) -> dict[str, int]:
         return dict(self.stats)
+
+
+class TrackBoxWorker(TrackWorker):
+    """The track stage with the box stage's resampling in the same process (kind
+    ``track_boxes``, the standard live graph's): besides ``boxes_cam`` it publishes ``boxes``
+    on the generator's fixed grid (:class:`rt.stages.box_stage.BoxResampling`, params ``fps``
+    20, ``max_gap_s``, ``lead_ms`` as the box stage's), one process and one hop fewer on the
+    way to the skeleton.
+
+    Live (not offline), with ``skip`` true (default) and a causal window (``window_delay`` 0),
+    a camera frame that would put no new instant on that grid (:meth:`rt.resample.Resampler.
+    due`) is not processed: it goes into the ring of recent frames (clicks on it still apply)
+    and is counted in ``skipped``. At 30 fps in and 20 fps out that is one frame in three
+    whose segmentation, tracking and fitting nobody would see, so the CPU time goes to the
+    stages after this one instead (the rest of the time, newest-wins drops do the same when
+    the stage falls behind, but only after a frame has waited for it). A frame with clicks
+    waiting for it, the first frame after a restart, and every frame before the parts are
+    clicked are always processed."""
+
+    OUTPUTS: ClassVar[tuple[str, ...]] = ("boxes_cam", "tracks", "masks", "boxes")
+
+    def __init__(self, **params: Any) -> None:
+        super().__init__(**params)
+        from rt.stages.box_stage import BoxResampling
+
+        self.boxes = BoxResampling(params, self.log)
+        self.stats["skipped"] = 0
+
+    def _skips(self, msg: VideoFrame) -> bool:
+        if (self.ctx is None or self.ctx.offline or not self.params.get("skip", True)
+                or int(self.params.get("window_delay") or 0) > 0):
+            return False
+        if self.pipe is None or not self.pipe.names or self.restored is not None:
+            return False
+        if any(c.frame_id <= msg.frame_id for c in self.pending):
+            return False
+        return not self.boxes.resampler.due(msg.capture_ns)
+
+    def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
+        if isinstance(msg, VideoFrame) and self._skips(msg):
+            self._remember(msg)
+            self.stats["skipped"] += 1
+            return ()
+        return self._resampled(super().process(stream, msg))
+
+    def _resampled(self, outs: Iterable[Emit]) -> list[Emit]:
+        out: list[Emit] = []
+        for stream, m in outs:
+            out.append((stream, m))
+            if stream == "boxes_cam" and isinstance(m, BoxFrame):
+                out += [("boxes", b) for b in self.boxes.push(m)]
+        return out
+
+    def flush(self) -> Iterable[Emit]:
+        return self._resampled(super().flush())
+
+    def on_control(self, msg: ControlMessage) -> Iterable[Emit]:
+        if isinstance(msg, Reset):
+            self.boxes.reset()
+        return super().on_control(msg)
+
+    def counters(self) -> dict[str, int]:
+        return {**super().counters(), **self.boxes.counters()}

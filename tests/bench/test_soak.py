@@ -172,7 +172,7 @@ def test_short_soak_of_the_live_graph(tmp_path: Path) -> None:
     assert sum(x["drops"] for x in b) <= dropped_frames(r)  # buckets start at the 1st output
     assert r["p95_drift"]["k"] == 1 and r["p95_drift"]["verdict_uses"] == "robust"
     assert all("load_1min" in x for x in b)
-    for name in ("capture", "track", "box", "supervisor"):
+    for name in ("capture", "track", "supervisor"):
         rss = r["rss"][name]
         assert rss["n"] >= 3 and rss["first_mb"] > 10, (name, rss)
         assert rss["max_mb"] >= max(rss["first_mb"], rss["last_mb"])

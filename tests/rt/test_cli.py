@@ -50,6 +50,11 @@ def test_demo_prints_the_latency_summary_and_writes_its_outputs(demo_run) -> Non
     # counts, not rates: a loaded machine makes fewer frames in 3 s, never none
     assert set(rep[key]) >= {"p50", "p95", "p99", "max"} and rep[key]["n"] >= 2
     assert rep["fps"]["boxes"] > 0 and "drops" in rep and "stages_ms" in rep
+    # where the track stage's time goes: its steps, and wall against CPU per message
+    steps = rep["steps_ms"]["track"]
+    assert {"segment", "boxes", "window", "total"} <= set(steps) and steps["total"]["n"] >= 2
+    assert rep["cpu_ms"]["track"]["n"] == rep["proc_ms"]["track"]["n"]
+    assert "track steps ms (p50/p95): track " in r.stdout
     assert rep["outputs"]["preview_frames"] >= 2
     import cv2
 

@@ -66,3 +66,21 @@ def test_two_producers_of_one_stream_are_an_error() -> None:
     cfg = GraphConfig(stages=[StageConfig("b1", "box"), StageConfig("b2", "box")])
     with pytest.raises(ConfigError, match="produced by both"):
         cfg.wiring()
+
+
+def test_the_standard_track_stage_resamples_unless_a_config_brings_a_box_stage(tmp_path) -> None:
+    import argparse
+
+    from rt.graph import graph_config, standard_stages
+
+    stages = standard_stages({"source": "synthetic"}, camera=None, part_names=["a"],
+                             generator=True)
+    assert [s.name for s in stages] == ["capture", "track", "generator", "publish"]
+    producer, _ = graph_config(argparse.Namespace(), stages).wiring()
+    assert producer["boxes"] == "track" and producer["boxes_cam"] == "track"
+    toml = tmp_path / "g.toml"
+    toml.write_text('[stages.box]\nkind = "box"\nparams = { fps = 20.0 }\n')
+    cfg = graph_config(argparse.Namespace(config=str(toml)), stages)
+    track = cfg.stage("track")
+    assert track.kind == "track" and "fps" not in track.params
+    assert cfg.wiring()[0]["boxes"] == "box"

@@ -39,8 +39,12 @@ def test_report_codec_validates() -> None:
     rep = {"t": "report", "stage": "a", "pid": 1, "counters": {"dropped": 2}, "proc_ms": [1.5],
            "snapshot": None}
     assert decode_report(encode_report(rep))["counters"] == {"dropped": 2}
+    timed = {**rep, "cpu_ms": [0.5], "steps_ms": {"segment": [1.0, 2.0]}}
+    assert decode_report(encode_report(timed))["steps_ms"] == {"segment": [1.0, 2.0]}
     for bad in ({"t": "x"}, {**rep, "counters": {"a": "b"}}, {**rep, "proc_ms": "no"},
-                {**rep, "snapshot": [1]}, {**rep, "pid": "1"}):
+                {**rep, "snapshot": [1]}, {**rep, "pid": "1"}, {**rep, "cpu_ms": [-1.0]},
+                {**rep, "steps_ms": {"a": [float("nan")]}}, {**rep, "steps_ms": [1.0]},
+                {**rep, "steps_ms": {f"s{i}": [1.0] for i in range(40)}}):
         with pytest.raises(ValueError):
             decode_report(encode_report(bad))
     with pytest.raises(ValueError, match="malformed"):
@@ -74,6 +78,26 @@ def test_snapshots_carry_the_control_floor() -> None:
             stage._control(Click(control_id=cid, x=1, y=1, part=0, frame_id=0))
         stage.report()
         assert decode_report(sent[-1])["snapshot"] == {"x": 1, "_control_floor": 9}
+    finally:
+        stage.stats = None
+        stage.close()
+
+
+def test_reports_carry_cpu_time_and_the_workers_steps() -> None:
+    class Steps(Recorder):
+        def take_steps(self):  # noqa: ANN201
+            return {"segment": [3.0, 4.0], "fit": [1.0]}
+
+    stage = StageProcess(StageSpec(name="r", kind="x"), worker=Steps())
+    sent: list[bytes] = []
+    stage.stats = type("S", (), {"send": lambda self, data, flags=0: sent.append(data)})()
+    try:
+        stage.cpu_ms = [2.5]
+        stage.report()
+        rep = decode_report(sent[-1])
+        assert rep["cpu_ms"] == [2.5] and rep["steps_ms"] == {"segment": [3.0, 4.0],
+                                                               "fit": [1.0]}
+        assert stage.cpu_ms == []
     finally:
         stage.stats = None
         stage.close()
