@@ -89,6 +89,11 @@ class AppearanceConfig:
     swell_area: float = 1.3  # ... by a neighbour grown past this x its prompt-time area
     rebalance_min: float = 0.3  # of its shadow: what it must get back to be re-attached
     shadow_area: float = 0.6  # of its prompt-time area: a part this visible refreshes its shadow
+    part_motion: bool = True  # flow-warped labels checked against each part's affine motion
+    motion_samples: int = 200  # interior pixels per part for that fit
+    motion_px: float = 1.0  # work px: RANSAC threshold of the fit
+    reseed: bool = True  # a part shrunk below lost_area re-seeds from blobs of its colour
+    reseed_min: float = 0.08  # of its prompt-time area: the smallest blob that re-seeds it
     geodesic_split: bool = False  # prompt: where same-coloured parts' regions overlap, split
     # them by geodesic distance to their clicks (else by the watershed's image gradients). Off
     # by default: on the synthetic 6-part eval it cost mask IoU (0.787 -> 0.776) and box
@@ -228,7 +233,58 @@ class AppearanceSegmenter:
         self._maps = (gx + flow[..., 0], gy + flow[..., 1])
         out = cv2.remap(lab, *self._maps, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
                         borderValue=0)
-        return _majority(out) if self.cfg.majority else out
+        out = _majority(out) if self.cfg.majority else out
+        return self._part_motion(out, lab) if self.cfg.part_motion else out
+
+    def _part_motion(self, out: np.ndarray, prev_lab: np.ndarray) -> np.ndarray:
+        """Check the flow-warped labels out (h, w) against each part's own motion: an affine
+        map fitted (RANSAC) to the flow inside the part's warped interior moves its previous
+        mask prev_lab == k + 1 into this frame. A pixel the flow gave to part k that k's
+        motion does not bring there bled over from a neighbour (a dense flow smooths across
+        borders between parts): it goes to the one part whose motion does bring it there, or,
+        when none or several do, is left to the refinement (label 0). Pixels the flow gives
+        to no part stay so (an occluder's flow wins). -> (h, w) uint8."""
+        assert self._maps is not None
+        mx, my = self._maps
+        ids = [int(v) for v in np.unique(out) if v]
+        if not ids:
+            return out
+        h, w = out.shape
+        rng = np.random.default_rng(0)
+        cover = np.zeros((h, w), np.uint8)  # how many parts' motions bring a part here
+        pred: dict[int, np.ndarray] = {}
+        for v in ids:
+            inner = cv2.erode((out == v).astype(np.uint8), self._k3) > 0
+            ys, xs = np.nonzero(inner)
+            if len(xs) < 12:
+                continue
+            if len(xs) > self.cfg.motion_samples:
+                pick = rng.choice(len(xs), self.cfg.motion_samples, replace=False)
+                ys, xs = ys[pick], xs[pick]
+            src = np.stack([xs, ys], 1).astype(np.float32)
+            dst = np.stack([mx[ys, xs], my[ys, xs]], 1).astype(np.float32)
+            a, inl = cv2.estimateAffine2D(src, dst, method=cv2.RANSAC,
+                                          ransacReprojThreshold=self.cfg.motion_px,
+                                          maxIters=100)
+            if a is None or inl is None or inl.mean() < 0.5:
+                continue
+            m = cv2.warpAffine((prev_lab == v).astype(np.uint8), a, (w, h),
+                               flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+            m = cv2.dilate(m, self._k3)  # a pixel of fit error at the border
+            pred[v] = m > 0
+            cover += m
+        if not pred:
+            return out
+        res = out.copy()
+        for v, m in pred.items():
+            bled = (out == v) & ~m  # the flow says v, v's motion does not
+            if not bled.any():
+                continue
+            res[bled] = 0
+            for u, mu in pred.items():
+                if u != v:
+                    res[bled & mu & (cover == 1)] = u
+        return res
 
     def _finish(self, image: np.ndarray, small: np.ndarray, markers: np.ndarray,
                 idx: np.ndarray, roi: tuple[int, int, int, int], learn_fg: float,
@@ -512,10 +568,14 @@ class AppearanceSegmenter:
                     # again after an occluder cut them off from the rest of the part
                     core |= ((poly > 0) & (post[i] > c.grow_post) & (ratio[i] > c.fg_ratio)
                              & ((warped == 0) | (warped == k + 1)))
+            small_now = (m.sum() < c.lost_area * self.area0.get(k, 0) * s * s)
+            if small_now and c.reseed:
+                core |= self._reseed(i, parts, warped, ratio, post, plausible, limit.get(k),
+                                     self.area0.get(k, 0) * s * s)
             if not core.any() and k in self.last_region:  # vanished: look where it was
                 last = self._crop(self.last_region[k].astype(np.uint8), roi, s, nearest=True)
                 near = cv2.dilate(last, self._k3, iterations=c.reacquire_px) > 0
-                core = near & ~union & (post[i] > c.grow_post)
+                core = near & ~union & (ratio[i] > c.fg_ratio) & plausible[i]
                 if core.sum() < 0.2 * max(int(last.sum()), 1):
                     core[:] = False
                 union |= core
@@ -563,6 +623,38 @@ class AppearanceSegmenter:
                               split=rebalance)
         self._keep_shadows(self._lab_small, roi, s, shadows)
         return labels
+
+    def _reseed(self, i: int, parts: list[int], warped: np.ndarray, ratio: np.ndarray,
+                post: np.ndarray, plausible: np.ndarray, allowed: np.ndarray | None,
+                area0: float) -> np.ndarray:
+        """Markers for part ``parts[i]``, shrunk below ``lost_area`` of its prompt-time area
+        (occluded by another part, or out of view): blobs whose colour clearly says "this
+        part" -- against the background and against whichever part the flow gave them to
+        (``evidence``) -- near where its box last projected (``allowed``, else anywhere in
+        the crop), at least ``reseed_min`` of its prompt-time area. A part uncovered again
+        (a leg from behind the other) comes back without waiting for its shadow; parts of one
+        colour never pass the evidence test. -> (h, w) bool."""
+        c = self.cfg
+        owner = warped.astype(np.intp) - 1  # -1: no part
+        row = np.full(256, -1, np.intp)
+        row[np.array(parts)] = np.arange(len(parts))
+        p_own = post[i]
+        p_oth = np.zeros_like(p_own)
+        has = owner >= 0
+        if has.any():
+            ys, xs = np.nonzero(has)
+            p_oth[ys, xs] = post[row[owner[ys, xs]], ys, xs]
+        cand = ((ratio[i] > c.fg_ratio) & (p_own > c.grow_post) & plausible[i]
+                & ((~has) | (owner == parts[i]) | (p_own > c.evidence * p_oth)))
+        if allowed is not None:
+            cand &= allowed
+        if not cand.any():
+            return cand
+        cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, self._k3)
+        n, comp, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=4)
+        big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= max(4.0, c.reseed_min * area0))
+        big = big[big > 0]
+        return np.isin(comp, big) if len(big) else np.zeros(cand.shape, bool)
 
     # ------------------------------------------------------------------ swallowed parts
 

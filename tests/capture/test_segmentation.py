@@ -9,7 +9,7 @@ import pytest
 
 from capture.onnx_models import ModelError
 from capture.segmentation import make_segmenter
-from capture.segmentation.appearance import AppearanceSegmenter
+from capture.segmentation.appearance import AppearanceConfig, AppearanceSegmenter
 from capture.segmentation.onnx_segmenter import OnnxSegmenter
 from tests.capture import onnx_fixtures
 from tests.capture.scenes import MovingRects, iou
@@ -160,3 +160,44 @@ def test_same_coloured_parts_keep_the_border_the_flow_gives_them() -> None:
     for k in range(2):  # ... and that guess is kept: no border walks (it did, by half a work
         # pixel a frame, while labels were resized with OpenCV's off-centre nearest)
         assert iou(labels == k + 1, truth == k + 1) > first[k] - 0.03, k
+
+
+def test_a_part_uncovered_again_comes_back_by_its_colour() -> None:
+    # rect 0 (blue) slides behind rect 1 (orange, drawn over it) and out again: hidden for
+    # several frames, it has no mask to propagate; its colour re-seeds it once it shows again
+    # (the feature search is off: as for a part too plain for ORB features)
+    rects = [(120, 180, 90, 90, (200, 80, 40), (9, 0)), (260, 150, 200, 150, (40, 120, 220),
+                                                          (0, 0))]
+    results = []
+    for reseed in (False, True):
+        scene = MovingRects(rects, seed=2)
+        seg = AppearanceSegmenter(AppearanceConfig(reseed=reseed, search_every=10**9))
+        img, truth = scene.frame(0)
+        seg.prompt(img, _seeds(scene))
+        hidden = False
+        for t in range(1, 40):
+            img, truth = scene.frame(t)
+            labels = seg.update(img, {})
+            hidden |= not (truth == 1).any()
+        assert hidden  # the scene did hide it
+        results.append(iou(labels == 1, truth == 1))
+        assert iou(labels == 2, truth == 2) > 0.85  # the front part is not eaten meanwhile
+    assert results[1] > 0.8 > results[0]
+
+
+def test_same_coloured_parts_moving_apart_keep_their_own_motion() -> None:
+    # two touching rects of one colour: the left one stays, the right one moves right and
+    # down; a dense flow smooths across their border, each part's own motion does not
+    rects = [(150, 150, 120, 140, (90, 140, 190), (0, 0)), (270, 150, 120, 140, (90, 140, 190),
+                                                            (4, 2))]
+    results = []
+    for part_motion in (False, True):
+        scene = MovingRects(rects, seed=4)
+        seg = AppearanceSegmenter(AppearanceConfig(part_motion=part_motion))
+        img, truth = scene.frame(0)
+        seg.prompt(img, _seeds(scene))
+        for t in range(1, 25):
+            img, truth = scene.frame(t)
+            labels = seg.update(img, {})
+        results.append(min(iou(labels == k + 1, truth == k + 1) for k in range(2)))
+    assert results[1] > 0.85 > results[0]
