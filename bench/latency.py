@@ -237,6 +237,7 @@ def bench_report(args: argparse.Namespace, report: dict[str, Any], watch: dict[s
         **glass,
         "stages_ms": report["stages_ms"], "process_ms": report.get("proc_ms", {}),
         "process_cpu_ms": report.get("cpu_ms", {}), "steps_ms": report.get("steps_ms", {}),
+        "skipped": report.get("skipped", {}),
         "fps": fps, "drops": drops, "processes": mon.to_json(),
         "restarts": report.get("restarts", []), "machine": machine(),
         # (s since start, glass-to-output ms) per frame: the headline, and the 20 fps boxes

@@ -83,6 +83,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--depth", default="rgbd,mono",
                         help="depth modes: rgbd (the scene's depth), mono (no depth: ground "
                              "plane + PnP)")
+    parser.add_argument("--live-rate", type=float, default=None, metavar="FPS",
+                        help="process only the frames the live track stage processes for a "
+                             "box grid at FPS (20: two in three at 30 fps; default: every "
+                             "frame)")
     add_plugin_arguments(parser)
 
 
@@ -144,8 +148,10 @@ def _move_camera(scene, nominal: np.ndarray, frame_id: int) -> None:  # noqa: AN
 
 
 def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
-                 tracker: str | None = None) -> dict:
-    """Render, prompt, track and score one scenario -> a row dict (module docstring)."""
+                 tracker: str | None = None, live_rate: float | None = None) -> dict:
+    """Render, prompt, track and score one scenario -> a row dict (module docstring).
+    live_rate: process (and score) only the frames the live track stage processes for a box
+    grid at this rate (:func:`rt.resample.live_frames`), else every frame."""
     from capture.pipeline import CapturePipeline, PipelineConfig
     from capture.scene.puppet import ProceduralPuppet
     from capture.sources.synthetic import SyntheticScene
@@ -181,7 +187,15 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
     res = pipe.prompt(prompts, f0)
     if res.boxes is not None:
         boxes.append(res.boxes)
+    keep = [True] * (first + frames)
+    if live_rate:
+        from rt.resample import live_frames
+
+        times = [round(i * 1e9 / scene.fps) for i in range(first, first + frames)]
+        keep[first:] = live_frames(times, fps=live_rate)
     for i in range(first + 1, first + frames):
+        if not keep[i]:
+            continue
         f = render(i)
         gts[f.frame_id] = f.gt
         res = pipe.process(f)
@@ -229,7 +243,7 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
         "low_conf_frac": n_low / max(len(rot), 1),
         "ms_per_frame": float(np.median(totals)),
         "stage_ms": {k: float(np.median(v)) for k, v in stage.items()},
-        "frames": frames,
+        "frames": frames, "live_rate": live_rate,
     }
 
 
@@ -284,7 +298,7 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     t0 = time.perf_counter()
     for i, sc in enumerate(scenarios):
-        row = run_scenario(sc, args.frames, args.segmenter, args.tracker)
+        row = run_scenario(sc, args.frames, args.segmenter, args.tracker, args.live_rate)
         rows.append(row)
         print(f"[{i + 1}/{len(scenarios)}] parts={sc.parts} occlusion={sc.occlusion} "
               f"motion={sc.motion} depth={sc.depth} camera={sc.camera} look={sc.look}: "

@@ -217,6 +217,10 @@ def print_summary(report: dict[str, Any], outputs: list[str], unavailable: dict[
     drops = report.get("drops", {})
     print("drops: " + (", ".join(f"{s} {d}" for s, d in drops.items() if d) or "none"),
           file=out)
+    skipped = report.get("skipped", {})
+    if skipped:
+        print("skipped (camera frames the 20 fps box grid does not need, not processed): "
+              + ", ".join(f"{s} {n}" for s, n in skipped.items()), file=out)
     for ev in report.get("restarts", []):
         print(f"restart: {ev['stage']} ({ev['reason']}): process {ev['respawn_ms']} ms, "
               f"ready {ev['ready_ms']} ms, output resumed {ev['resume_ms']} ms", file=out)

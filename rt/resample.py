@@ -30,6 +30,8 @@ instant), b's when t >= b; ``stamps`` = b's (the frame whose arrival produced it
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from models.geometry import (
@@ -89,6 +91,7 @@ class Resampler:
         self.predicted = 0  # grid instants emitted ahead of their frame
         self.max_gap_ns = max_gap_s * 1e9
         self.prev: BoxFrame | None = None
+        self.prev_ns: int | None = None  # capture time of the last frame pushed
         self.t0 = 0
         self.n = 0  # index of the next grid instant
         self.ignored = 0
@@ -96,6 +99,7 @@ class Resampler:
 
     def reset(self) -> None:
         self.prev = None
+        self.prev_ns = None
 
     def _instant(self, n: int) -> int:
         return self.t0 + round(n * self.period_ns)
@@ -103,12 +107,28 @@ class Resampler:
     def due(self, capture_ns: int) -> bool:
         """Would a frame taken at ``capture_ns`` emit a grid instant not emitted yet (or start
         the grid)? False for a frame :meth:`push` would ignore (not newer than the last)."""
-        a = self.prev
-        if a is None or capture_ns - a.capture_ns > self.max_gap_ns:
+        last = self.prev_ns
+        if last is None or capture_ns - last > self.max_gap_ns:
             return True
-        if capture_ns <= a.capture_ns:
+        if capture_ns <= last:
             return False
         return self._instant(self.n) <= capture_ns + self.lead_ns
+
+    def _advance(self, t: int) -> list[int] | None:
+        """The grid's bookkeeping for a frame at ``t`` (newer than the last): None when the
+        grid (re)starts at t, else the instants to emit, in (last frame, t + lead]."""
+        last, self.prev_ns = self.prev_ns, t
+        if last is None or t - last > self.max_gap_ns:
+            if last is not None:
+                self.gaps += 1
+            self.t0, self.n = t, 1
+            return None
+        out = []
+        while (ti := self._instant(self.n)) <= t + self.lead_ns:
+            self.n += 1
+            if ti > last:
+                out.append(ti)
+        return out
 
     def push(self, b: BoxFrame) -> list[BoxFrame]:
         a = self.prev
@@ -116,16 +136,11 @@ class Resampler:
             self.ignored += 1
             return []
         self.prev = b
-        if a is None or b.capture_ns - a.capture_ns > self.max_gap_ns:
-            if a is not None:
-                self.gaps += 1
-            self.t0, self.n = b.capture_ns, 1
+        instants = self._advance(b.capture_ns)
+        if instants is None:
             return [b]
         out = []
-        while (t := self._instant(self.n)) <= b.capture_ns + self.lead_ns:
-            self.n += 1
-            if t <= a.capture_ns:
-                continue
+        for t in instants:
             alpha = (t - a.capture_ns) / (b.capture_ns - a.capture_ns)
             if t == b.capture_ns:
                 out.append(b)
@@ -137,3 +152,18 @@ class Resampler:
                                 capture_ns=t, stamps=b.stamps, corners=corners,
                                 part_ids=b.part_ids, valid=valid, confidence=conf))
         return out
+
+
+def live_frames(times_ns: Sequence[int], fps: float = DEFAULT_FPS,
+                lead_s: float = DEFAULT_LEAD_S, max_gap_s: float = MAX_GAP_S) -> list[bool]:
+    """Which of the camera frames taken at ``times_ns`` (in order) the live track stage
+    processes when nothing else drops any: each one that is :meth:`Resampler.due` after the
+    frames processed before it (``capture eval --live-rate`` scores the capture so)."""
+    r = Resampler(fps, max_gap_s, lead_s)
+    out = []
+    for t in times_ns:
+        due = r.due(int(t))
+        if due:
+            r._advance(int(t))
+        out.append(due)
+    return out

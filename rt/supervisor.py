@@ -404,5 +404,7 @@ class Supervisor:
                          if c.cpu_ms.values}
         rep["steps_ms"] = {n: {k: v.summary() for k, v in c.steps_ms.items()}
                            for n, c in self.children.items() if c.steps_ms}
+        rep["skipped"] = {n: self.report.counter(n, "skipped") for n in self.children
+                          if self.report.counter(n, "skipped")}
         rep["restarts"] = [e.to_json() for e in self.events]
         return rep

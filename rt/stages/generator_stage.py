@@ -39,7 +39,7 @@ from __future__ import annotations
 import importlib
 import time
 from collections import OrderedDict
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -94,6 +94,7 @@ class GeneratorWorker(Worker):
         self.text_encoder = None
         self.max_age_ns = float(params.get("max_age_ms", 250.0)) * 1e6
         self.recent: OrderedDict[tuple[int, int], tuple] = OrderedDict()
+        self.steps: dict[str, list[float]] = {"window": [], "window_cpu": []}
         self.stats = {"dropped_stale": 0, "pushed": 0, "published": 0, "windows": 0,
                       "text_refused": 0, "nonfinite_skeletons": 0}
 
@@ -142,12 +143,30 @@ class GeneratorWorker(Worker):
             # answered in tick(), together with any frame that arrived behind it
             return self._emit(self.gen.push(msg.frame_id, msg.capture_ns, msg.corners,
                                             msg.valid, generate=False))
-        return self._emit(self.gen.push(msg.frame_id, msg.capture_ns, msg.corners, msg.valid))
+        return self._timed(lambda: self.gen.push(msg.frame_id, msg.capture_ns, msg.corners,
+                                                 msg.valid))
 
     def tick(self) -> Iterable[Emit]:
         if self.gen is None or not hasattr(self.gen, "flush"):
             return ()
-        return self._emit(self.gen.flush())
+        return self._timed(self.gen.flush)
+
+    def _timed(self, generate: Callable[[], list]) -> list[Emit]:
+        """generate() emitted, its wall and CPU time kept per window that published (the
+        live stage generates in tick, so the runner's per-message time does not hold it)."""
+        t0, c0 = time.perf_counter(), time.process_time()
+        outs = generate()
+        if outs:
+            self.steps["window"].append((time.perf_counter() - t0) * 1e3)
+            self.steps["window_cpu"].append((time.process_time() - c0) * 1e3)
+        return self._emit(outs)
+
+    def take_steps(self) -> dict[str, list[float]]:
+        """Wall and CPU ms of each generated window since the last call (``window``,
+        ``window_cpu``)."""
+        steps = {k: v for k, v in self.steps.items() if v}
+        self.steps = {"window": [], "window_cpu": []}
+        return steps
 
     def _emit(self, outs: list) -> list[Emit]:
         if outs:

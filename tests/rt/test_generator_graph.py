@@ -51,6 +51,9 @@ def test_generator_stage_runs_the_streaming_generator(model_dir) -> None:
     s = out[-1][1]
     assert s.stamps == (("box", s.stamps[0][1]),) and s.positions.shape == (22, 3)
     assert np.isfinite(s.positions).all()
+    steps = w.take_steps()  # every window's wall and CPU time, for the stage's report
+    assert len(steps["window"]) == len(steps["window_cpu"]) == 6
+    assert all(x > 0 for x in steps["window"]) and w.take_steps() == {}
     w.close()
 
 
@@ -68,6 +71,7 @@ def test_live_graph_with_a_generator_reports_glass_to_skeleton_and_writes_bvh(
     assert "glass-to-skeleton ms: p50" in r.stdout
     rep = json.loads((tmp_path / "l.json").read_text())
     assert rep["glass_to_skeleton_ms"]["n"] >= 2 and "generator" in rep["stages_ms"]
+    assert rep["steps_ms"]["generator"]["window"]["n"] >= 2  # generated in tick(): timed too
     from rt.messages import Keyframe
     from rt.recording import read_recording
 

@@ -121,3 +121,31 @@ def test_skip_false_or_a_window_delay_processes_every_frame(scene, clicks) -> No
         for i in range(6):
             list(w.process("video", video(scene, i)))
         assert w.counters()["skipped"] == 0, params
+
+
+def test_live_frames_is_the_skip_pattern_of_the_live_stage() -> None:
+    from rt.resample import live_frames
+
+    times = [i * FRAME_NS for i in range(9)]
+    assert live_frames(times) == [True, True, False] * 3
+    assert live_frames(times, fps=30.0) == [True] * 9  # the grid as fast as the camera
+    assert live_frames([0, 10**9]) == [True, True]  # a gap restarts the grid
+
+
+def test_the_summary_shows_where_the_track_stage_spends_its_time() -> None:
+    import io
+
+    from rt.graph import print_summary
+
+    s = {"p50": 10.0, "p95": 20.0, "p99": 30.0, "max": 40.0, "n": 5}
+    rep = {"glass_to_skeleton_ms": s, "stages_ms": {"track": s},
+           "proc_ms": {"track": {**s, "p50": 60.0}}, "cpu_ms": {"track": {**s, "p50": 40.0}},
+           "steps_ms": {"track": {"segment": s, "boxes": {**s, "p50": 25.0}}},
+           "fps": {"skeleton": 20.0}, "drops": {"track": {"dropped": 3}},
+           "skipped": {"track": 100}}
+    out = io.StringIO()
+    print_summary(rep, ["skeleton"], {}, out)
+    text = out.getvalue()
+    assert "processing per message ms, wall (CPU) p50/p95: track 60.0/20.0 (40.0/20.0)" in text
+    assert "track steps ms (p50/p95): segment 10.0/20.0, boxes 25.0/20.0" in text
+    assert "not processed): track 100" in text and "drops: track {'dropped': 3}" in text
