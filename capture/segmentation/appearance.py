@@ -90,7 +90,7 @@ class AppearanceConfig:
     rebalance_min: float = 0.3  # of its shadow: what it must get back to be re-attached
     shadow_area: float = 0.6  # of its prompt-time area: a part this visible refreshes its shadow
     part_motion: bool = True  # flow-warped labels checked against each part's affine motion
-    motion_samples: int = 200  # interior pixels per part for that fit
+    motion_samples: int = 100  # interior pixels per part for that fit
     motion_px: float = 1.0  # work px: RANSAC threshold of the fit
     reseed: bool = True  # a part shrunk below lost_area re-seeds from blobs of its colour
     reseed_min: float = 0.08  # of its prompt-time area: the smallest blob that re-seeds it
@@ -246,44 +246,45 @@ class AppearanceSegmenter:
         to no part stay so (an occluder's flow wins). -> (h, w) uint8."""
         assert self._maps is not None
         mx, my = self._maps
-        ids = [int(v) for v in np.unique(out) if v]
+        counts = np.bincount(out.ravel(), minlength=256)
+        ids = [int(v) for v in np.flatnonzero(counts[1:] >= 12) + 1]
         if not ids:
             return out
         h, w = out.shape
-        rng = np.random.default_rng(0)
-        cover = np.zeros((h, w), np.uint8)  # how many parts' motions bring a part here
-        pred: dict[int, np.ndarray] = {}
+        preds, fitted = [], []
         for v in ids:
-            inner = cv2.erode((out == v).astype(np.uint8), self._k3) > 0
-            ys, xs = np.nonzero(inner)
-            if len(xs) < 12:
+            inner = cv2.erode((out == v).astype(np.uint8), self._k3)
+            ys, xs = np.nonzero(inner[::2, ::2])  # every other row and column is enough
+            if len(xs) < 6:
                 continue
-            if len(xs) > self.cfg.motion_samples:
-                pick = rng.choice(len(xs), self.cfg.motion_samples, replace=False)
-                ys, xs = ys[pick], xs[pick]
+            step = max(1, len(xs) // self.cfg.motion_samples)  # evenly over the part
+            ys, xs = 2 * ys[::step], 2 * xs[::step]
             src = np.stack([xs, ys], 1).astype(np.float32)
-            dst = np.stack([mx[ys, xs], my[ys, xs]], 1).astype(np.float32)
+            dst = np.stack([mx[ys, xs], my[ys, xs]], 1)
             a, inl = cv2.estimateAffine2D(src, dst, method=cv2.RANSAC,
                                           ransacReprojThreshold=self.cfg.motion_px,
-                                          maxIters=100)
+                                          maxIters=50)
             if a is None or inl is None or inl.mean() < 0.5:
                 continue
             m = cv2.warpAffine((prev_lab == v).astype(np.uint8), a, (w, h),
                                flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
-            m = cv2.dilate(m, self._k3)  # a pixel of fit error at the border
-            pred[v] = m > 0
-            cover += m
-        if not pred:
+            preds.append(cv2.dilate(m, self._k3))  # a pixel of fit error at the border
+            fitted.append(v)
+        if not preds:
+            return out
+        stack = np.stack(preds)  # (P, h, w) 0/1: part fitted[p]'s motion brings it here
+        row = np.full(256, -1, np.intp)
+        row[fitted] = np.arange(len(fitted))
+        r = row[out]  # the flow's part's row (-1: no part, or no fit)
+        ys, xs = np.nonzero(r >= 0)
+        bled = stack[r[ys, xs], ys, xs] == 0  # the flow says v, v's motion does not
+        ys, xs = ys[bled], xs[bled]
+        if not len(ys):
             return out
         res = out.copy()
-        for v, m in pred.items():
-            bled = (out == v) & ~m  # the flow says v, v's motion does not
-            if not bled.any():
-                continue
-            res[bled] = 0
-            for u, mu in pred.items():
-                if u != v:
-                    res[bled & mu & (cover == 1)] = u
+        col = stack[:, ys, xs]  # (P, n)
+        one = col.sum(axis=0) == 1  # exactly one (other) part's motion brings it here
+        res[ys, xs] = np.where(one, np.asarray(fitted, np.uint8)[np.argmax(col, axis=0)], 0)
         return res
 
     def _finish(self, image: np.ndarray, small: np.ndarray, markers: np.ndarray,
