@@ -52,28 +52,33 @@ DEFAULT_LEAD_S = 0.025
 
 def interpolate_boxes(a: BoxFrame, b: BoxFrame, alpha: float) -> tuple[np.ndarray, ...]:
     """Boxes between a (alpha 0) and b (alpha 1): corners (K, 8, 3) f32, valid (K,),
-    confidence (K,) f32, in b's part order (parts missing from a take b's)."""
+    confidence (K,) f32, in b's part order (parts missing from a take b's). Every part valid
+    on both sides is interpolated in one batch (the box stage's cost per frame is this call)."""
     corners = np.array(b.corners, np.float32)
     valid = np.array(b.valid, bool)
     conf = np.array(b.confidence, np.float32)
     a_index = {int(p): i for i, p in enumerate(a.part_ids)}
+    both_b, both_a = [], []
     for k, pid in enumerate(b.part_ids):
         i = a_index.get(int(pid))
         if i is None:
             continue
-        va, vb = bool(a.valid[i]), bool(b.valid[k])
-        if va and vb:
-            ca, ra, ha = corners_to_box(a.corners[i])
-            cb, rb, hb = corners_to_box(b.corners[k])
-            rot = quat_to_matrix(quat_slerp(matrix_to_quat(ra), matrix_to_quat(rb), alpha))
-            center = (1 - alpha) * ca + alpha * cb
-            half = np.maximum((1 - alpha) * ha + alpha * hb, 0.0)  # alpha > 1: extrapolated
-            corners[k] = box_to_corners(center, rot, half)
-            conf[k] = (1 - alpha) * a.confidence[i] + alpha * b.confidence[k]
-        elif alpha < 0.5:  # nearer to a: a's box and validity
+        if bool(a.valid[i]) and bool(b.valid[k]):
+            both_b.append(k)
+            both_a.append(i)
+        elif alpha < 0.5:  # valid on one side only, nearer to a: a's box and validity
             corners[k] = a.corners[i]
-            valid[k] = va
+            valid[k] = bool(a.valid[i])
             conf[k] = a.confidence[i]
+    if both_b:
+        kb, ia = np.array(both_b), np.array(both_a)
+        ca, ra, ha = corners_to_box(a.corners[ia])
+        cb, rb, hb = corners_to_box(b.corners[kb])
+        rot = quat_to_matrix(quat_slerp(matrix_to_quat(ra), matrix_to_quat(rb), alpha))
+        center = (1 - alpha) * ca + alpha * cb
+        half = np.maximum((1 - alpha) * ha + alpha * hb, 0.0)  # alpha > 1: extrapolated
+        corners[kb] = box_to_corners(center, rot, half)
+        conf[kb] = (1 - alpha) * a.confidence[ia] + alpha * b.confidence[kb]
     return corners, valid, np.clip(conf, 0.0, 1.0)
 
 

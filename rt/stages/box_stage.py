@@ -1,5 +1,9 @@
 """Box stage: ``boxes_cam`` (camera rate) -> ``boxes`` at the generator's fixed rate.
 
+The standard live graph runs this work inside the track stage's process (kind ``track_boxes``,
+:class:`rt.stages.track_stage.TrackBoxWorker`, through :class:`BoxResampling`); this separate
+stage is what offline replay (:mod:`rt.offline`) and graphs configured with a ``box`` stage run.
+
 The per-part pose/extent estimation (robust sliding window) runs inside the capture pipeline
 (:mod:`capture.window`, in the track stage); this stage resamples its output onto a fixed
 20 fps grid (:class:`rt.resample.Resampler`) so the generator sees evenly spaced frames
