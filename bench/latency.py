@@ -149,7 +149,8 @@ def measure(args: argparse.Namespace, clock: Callable[[Any, dict[str, Any]], Non
     why = generator_status(args.model_dir)
     stages = standard_stages(src, camera=camera, part_names=names, generator=why is None,
                              model_dir=args.model_dir, depth=not args.no_depth,
-                             window_delay=args.window_delay)
+                             window_delay=args.window_delay,
+                             every_frame=args.track_every_frame)
     outputs = ["skeleton"] if why is None else ["boxes"]
     unavailable = {} if why is None else {"skeleton": why}
     watch: dict[str, Any] = {}

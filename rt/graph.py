@@ -70,6 +70,11 @@ def add_graph_arguments(p: argparse.ArgumentParser) -> None:
                    help="look-ahead of the capture's sliding box window in camera frames "
                    "(default: capture.window's, 0: causal, boxes leave with their frame; "
                    "each frame of look-ahead adds 33 ms at 30 fps)")
+    p.add_argument("--track-every-frame", action="store_true",
+                   help="track every camera frame (default: only the frames the 20 fps box "
+                   "grid needs, two in three at 30 fps, which leaves the CPU time of the "
+                   "third to the generator; every frame tracks fast motion better when the "
+                   "CPU has room for it)")
     from rt.web.launch import add_web_arguments
 
     add_web_arguments(p)  # --web [HOST:]PORT, --https [DIR]: the web preview (rt/web)
@@ -119,9 +124,10 @@ RECORD_DRAIN_S = 2.0
 def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
                     part_names: list[str], generator: bool, model_dir: str | None = None,
                     record: dict[str, Any] | None = None, bvh: str | None = None,
-                    depth: bool = True, window_delay: int | None = None) -> list[StageConfig]:
+                    depth: bool = True, window_delay: int | None = None,
+                    every_frame: bool = False) -> list[StageConfig]:
     track: dict[str, Any] = {"camera": camera, "part_names": part_names, "use_depth": depth,
-                             "fps": BOX_FPS}
+                             "fps": BOX_FPS, "skip": not every_frame}
     if window_delay is not None:
         track["window_delay"] = window_delay
     stages = [

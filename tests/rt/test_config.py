@@ -76,6 +76,10 @@ def test_the_standard_track_stage_resamples_unless_a_config_brings_a_box_stage(t
     stages = standard_stages({"source": "synthetic"}, camera=None, part_names=["a"],
                              generator=True)
     assert [s.name for s in stages] == ["capture", "track", "generator", "publish"]
+    assert stages[1].params["skip"] is True and stages[1].params["fps"] == 20.0
+    every = standard_stages({"source": "synthetic"}, camera=None, part_names=["a"],
+                            generator=False, every_frame=True)
+    assert every[1].params["skip"] is False  # --track-every-frame
     producer, _ = graph_config(argparse.Namespace(), stages).wiring()
     assert producer["boxes"] == "track" and producer["boxes_cam"] == "track"
     toml = tmp_path / "g.toml"
