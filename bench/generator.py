@@ -139,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
 
                 med, p95 = _timed(one_window, reps)
                 if quality is None:  # quality does not depend on the backend (1e-4 agreement)
-                    quality = _quality(fn, norm, win, corners, valid, steps, sampler, True)
+                    quality = _quality(fn, norm, win, corners, valid, steps, sampler, True,
+                                       folder)
                 rows.append({"model": model, "steps": steps, "backend": backend,
                              "median_ms": med, "p95_ms": p95, **quality})
                 print(f"{model:8s} {steps:5d} steps {backend:12s} median {med:9.2f} ms  "
@@ -163,13 +164,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _quality(fn, norm, win, corners: np.ndarray, valid: np.ndarray, steps: int,  # noqa: ANN001
-             sampler: str, guidance: bool) -> dict[str, float]:
-    """``dancingbox eval``'s figures (mean over the val windows) of one sampler setting."""
+             sampler: str, guidance: bool, folder: Path) -> dict[str, float]:
+    """``dancingbox eval``'s figures (mean over the val windows) of one sampler setting of
+    the model in ``folder`` (whose files say its window frame)."""
     from distill.evaluate import generate
+    from models.inference import model_heading
     from models.metrics import motion_metrics
 
     pos = generate(fn, norm, corners, valid, win.text, steps, sampler, guidance,
-                   np.random.default_rng(0))
+                   np.random.default_rng(0), model_heading(folder))
     per = [motion_metrics(pos[i], win.positions[i], corners[i], valid[i])
            for i in range(len(pos))]
     return {k: float(np.nanmean([m[k] for m in per])) for k in per[0]}
@@ -187,14 +190,14 @@ def _run_without_torch(args: argparse.Namespace, win, corners: np.ndarray,  # no
     folder = WEIGHTS_DIR / "generator"
     print("bench generator: torch is not installed (pip install -e '.[train]' for the teacher "
           "and torch rows): timing the runtime generator on onnxruntime only", flush=True)
-    sampler, steps, guidance = runtime_settings(folder)
+    sampler, steps, guidance, _ = runtime_settings(folder)
     fn = OnnxDenoiser(folder / "generator.onnx", threads=args.threads)
     norm = Normalizer.load(folder / "normalizer.npz")
     hist, mask, text, keep, c1, v1 = _inputs(args.window, rng)
     loop = sample_consistency if sampler == "consistency" else sample_ddim
     med, p95 = _timed(lambda: loop(lambda x, t: fn(x, t, hist, mask, text, keep, c1, v1),
                                    (1, args.window, MOTION_DIM), steps, rng), args.reps)
-    quality = _quality(fn, norm, win, corners, valid, steps, sampler, guidance)
+    quality = _quality(fn, norm, win, corners, valid, steps, sampler, guidance, folder)
     rows = [{"model": "runtime", "steps": steps, "sampler": sampler, "backend": "onnxruntime",
              "median_ms": med, "p95_ms": p95, **quality}]
     print(f"runtime  {steps:5d} steps onnxruntime  median {med:9.2f} ms  p95 {p95:9.2f} ms  "

@@ -128,7 +128,7 @@ def whole_window_jerk(gen, boxes: list[np.ndarray], window: int = 40) -> float: 
     vw = np.ones(cw.shape[:3], bool)
     text = np.zeros((len(cw), 384), np.float32)
     pos = generate(gen.den, gen.norm, cw, vw, text, gen.cfg.steps, gen.cfg.sampler,
-                   gen.cfg.guidance, np.random.default_rng(0))
+                   gen.cfg.guidance, np.random.default_rng(0), gen.heading)
     return float(np.mean([jitter(p) for p in pos]))
 
 
@@ -157,7 +157,8 @@ def run(args: argparse.Namespace) -> int:
         if True:
             cfg = {"history": history, "hop": hop, "steps": steps,
                    "guidance": not args.no_guidance, "smooth": smooth, "context": context}
-            gen = StreamingGenerator(base.den, base.norm, dataclasses.replace(base.cfg, **cfg))
+            gen = StreamingGenerator(base.den, base.norm, dataclasses.replace(base.cfg, **cfg),
+                                     heading=base.heading)
             if ref is None:
                 ref = whole_window_jerk(gen, boxes)
             lat, seams, withins, cov, err, jit, jit_gt = [], [], [], [], [], [], []

@@ -108,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
         clips = [c for c, m in zip(clips, metas, strict=True) if m.get("source") not in held]
         log(f"[distill] without sources {sorted(held)} (as the teacher): {len(clips)} clips")
     sampler = WindowSampler(clips, norm, args.window or max(DEFAULTS["windows"]), text_drop=0.1,
-                            box_fn=box_synthesizer(0.1))
+                            box_fn=box_synthesizer(0.1),
+                            heading=meta_t.get("frame", "anchor") == "heading")
     student = copy.deepcopy(teacher).train()
     student.requires_grad_(True)
     target = copy.deepcopy(teacher).eval()

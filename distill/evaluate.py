@@ -43,7 +43,7 @@ from models.metrics import motion_metrics
 from models.motion_repr import (
     MOTION_DIM,
     Normalizer,
-    box_anchor_xz,
+    WindowFrame,
     features_to_motion,
     motion_to_features,
 )
@@ -80,6 +80,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window", type=int, default=40, help="frames per window (20 fps)")
     p.add_argument("--windows-per-clip", type=int, default=1, help="windows taken per val clip")
     p.add_argument("--max-windows", type=int, default=96, help="cap on windows in total")
+    p.add_argument("--foot-lock", action="store_true",
+                   help="with --steps/--sampler: pass the generated windows through the "
+                        "runtime's foot lock (models.footlock); runtime mode follows the "
+                        "model's generator.json")
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--json", default=None, help="write the rows here")
     p.add_argument("--render", default=None, metavar="PREFIX",
@@ -161,17 +165,16 @@ def onnx_denoiser(path: Path) -> Denoiser:
 
 def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.ndarray,
              text: np.ndarray, steps: int, sampler: str, guidance: bool,
-             rng: np.random.Generator) -> np.ndarray:
+             rng: np.random.Generator, heading: bool = False,
+             foot_lock: bool = False) -> np.ndarray:
     """Sample windows from noise. corners (N, T, K, 8, 3), valid (N, T, K), text (N, 384) ->
     positions (N, T, 22, 3), in the frame of the corners. Each window is sampled in its boxes'
-    window frame (:func:`models.motion_repr.box_anchor_xz`), as the runtime does."""
+    window frame (:class:`models.motion_repr.WindowFrame`, turned to the boxes' heading for
+    ``heading`` models), as the runtime does."""
     n, t = corners.shape[:2]
-    shift = np.zeros((n, 3), np.float32)
-    for i in range(n):
-        a = box_anchor_xz(corners[i], valid[i])
-        if a is not None:
-            shift[i] = (a[0], 0.0, a[1])
-    corners = (corners - shift[:, None, None, None] * valid[..., None, None]).astype(np.float32)
+    frames = [WindowFrame.from_boxes(corners[i], valid[i], heading) for i in range(n)]
+    corners = np.stack([wf.corners_to_window(c, v)
+                        for wf, c, v in zip(frames, corners, valid, strict=True)])
     hist = np.zeros((n, t, MOTION_DIM), np.float32)
     mask = np.zeros((n, t), np.float32)
     keep = (np.linalg.norm(text, axis=1) > 0).astype(np.float32)
@@ -197,8 +200,14 @@ def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.nda
 
     loop = sample_consistency if sampler == "consistency" else sample_ddim
     z = loop(denoise, (n, t, MOTION_DIM), steps, rng, guide if guidance else None)
-    root, rot, _ = features_to_motion(norm.denormalize(z))
-    return CANONICAL.fk(rot, root)[0] + shift[:, None, None]
+    root, rot, planted = features_to_motion(norm.denormalize(z))
+    if foot_lock:  # frame by frame, as the runtime filters its stream
+        from models.footlock import FootLock
+
+        rot = np.stack([FootLock().run(r, q, c) for r, q, c in zip(root, rot, planted,
+                                                                    strict=True)])
+    pos = CANONICAL.fk(rot, root)[0]  # (N, T, 22, 3) window frames
+    return np.stack([wf.points_to_world(p) for wf, p in zip(frames, pos, strict=True)])
 
 
 def baseline(corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -215,9 +224,11 @@ def baseline(corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
 def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, boxes: list[int],
              steps: int, sampler: str, seed: int, method: str = "teacher",
              guidance: tuple[bool, ...] = (False, True), retrieval=None,  # noqa: ANN001
-             ) -> tuple[list[dict], dict]:
+             heading: bool = False, foot_lock: bool = False) -> tuple[list[dict], dict]:
     """Rows of figures (one per method, box count, guidance) and the generated positions.
-    ``retrieval``: a :class:`distill.retrieval.RetrievalBaseline` for the retrieval rows."""
+    ``retrieval``: a :class:`distill.retrieval.RetrievalBaseline` for the retrieval rows;
+    ``heading``: the model works in the heading-turned window frame; ``foot_lock``: the
+    generated windows go through :class:`models.footlock.FootLock` (as the runtime's do)."""
     from distill.proxy_boxes import fit_boxes
 
     rows, generated = [], {}
@@ -235,7 +246,7 @@ def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, bo
             for g in guidance:
                 t0 = time.perf_counter()
                 pos = generate(den, norm, corners, valid, win.text, steps, sampler, g,
-                               np.random.default_rng(seed))
+                               np.random.default_rng(seed), heading, foot_lock)
                 runs.append((method, g, pos, time.perf_counter() - t0))
         for name, g, pos, secs in runs:
             per = [motion_metrics(pos[i], win.positions[i], corners[i], valid[i])
@@ -277,14 +288,14 @@ def resolve_model(model: str | None, backend: str) -> tuple[Denoiser, Normalizer
     return onnx_denoiser(d / "generator.onnx"), Normalizer.load(d / "normalizer.npz"), "onnx", d
 
 
-def runtime_settings(model_dir: Path) -> tuple[str, int, bool]:
-    """(sampler, steps, guidance) the live runtime uses with this model folder: its
+def runtime_settings(model_dir: Path) -> tuple[str, int, bool, bool]:
+    """(sampler, steps, guidance, foot_lock) the live runtime uses with this model folder: its
     ``generator.json`` streaming block over :class:`models.inference.StreamingConfig`'s
     defaults (what ``StreamingGenerator.load`` does)."""
     from models.inference import streaming_config
 
     cfg = streaming_config(model_dir)
-    return cfg.sampler, cfg.steps, cfg.guidance
+    return cfg.sampler, cfg.steps, cfg.guidance, cfg.foot_lock
 
 
 def retrieval_database(data: str | Path, window: int, holdout: str | None):  # noqa: ANN201
@@ -304,18 +315,20 @@ def run(args: argparse.Namespace) -> int:
     den, norm, backend, model_dir = resolve_model(args.model, args.backend)
     runtime = args.steps is None and args.sampler is None
     if runtime:
-        sampler, steps, g = runtime_settings(model_dir)
+        sampler, steps, g, foot_lock = runtime_settings(model_dir)
         method, guidance = "generator", (g,)
     else:
         sampler, steps = args.sampler or "ddim", args.steps or 50
-        method, guidance = "teacher", (False, True)
+        method, guidance, foot_lock = "teacher", (False, True), args.foot_lock
     retr = None if args.no_retrieval else retrieval_database(args.data, args.window,
                                                              args.holdout)
     where = f"clips of {args.holdout}" if args.holdout else "val windows"
     print(f"eval: {len(win.names)} {where} of {args.window} frames, backend {backend}, "
           f"{sampler} {steps} steps{' (the runtime settings)' if runtime else ''}")
+    from models.inference import model_heading
+
     rows, generated = evaluate(den, norm, win, args.boxes, steps, sampler, args.seed, method,
-                               guidance, retr)
+                               guidance, retr, model_heading(model_dir), foot_lock)
     print_table(rows)
     print(f"eval took {time.time() - t0:.0f} s")
     if args.json:

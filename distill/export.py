@@ -75,14 +75,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=8, help="default sampler steps at run time")
     p.add_argument("--sampler", choices=["ddim", "consistency"], default="ddim",
                    help="sampler the runtime uses with this model")
+    p.add_argument("--history", type=int, default=0,
+                   help="runtime: published frames given to each window as known history")
+    p.add_argument("--context", type=int, default=39,
+                   help="runtime, with --history 0: past box frames in each window (39: a "
+                        "40-frame window, the length the direct model trains on)")
+    p.add_argument("--smooth", type=float, default=0.7,
+                   help="runtime: weight of the constant-velocity prediction in the causal "
+                        "blend of each new frame (0: off)")
+    p.add_argument("--no-guidance", action="store_true",
+                   help="runtime: no box-joint guidance of the new frames")
+    p.add_argument("--foot-lock", action="store_true",
+                   help="runtime: pin planted feet (models.footlock)")
+    p.add_argument("--note", default="", help="a line on how the settings were chosen")
     a = p.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     model = load_teacher(a.model)
     export_model(model, out / "generator.onnx")
     shutil.copy(Path(a.model) / "normalizer.npz", out / "normalizer.npz")
-    meta = {**model.config_dict(), "streaming": {"steps": a.steps, "sampler": a.sampler},
-            "source": str(a.model)}
+    streaming = {"steps": a.steps, "sampler": a.sampler, "history": a.history,
+                 "context": 0 if a.history else a.context, "hop": 1, "smooth": a.smooth,
+                 "guidance": not a.no_guidance, "foot_lock": a.foot_lock}
+    trained = json.loads((Path(a.model) / "teacher.json").read_text()).get("trained")
+    meta = {**model.config_dict(), "streaming": streaming, "source": str(a.model),
+            **({"trained": trained} if trained else {}),
+            **({"streaming_note": a.note} if a.note else {})}
     (out / "generator.json").write_text(json.dumps(meta, indent=2))
     size_mb = (out / "generator.onnx").stat().st_size / 1e6
     print(f"wrote {out / 'generator.onnx'} ({size_mb:.1f} MB)")

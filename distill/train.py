@@ -43,6 +43,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cross", action="store_true",
                    help="direct: frame tokens also cross-attend to each box token (else the "
                         "pooled box code only)")
+    p.add_argument("--no-heading", action="store_true",
+                   help="direct: keep the window frame unturned (sessions 1-3); default turns "
+                        "each window to its boxes' heading (models.motion_repr.box_heading)")
+    p.add_argument("--box-corner", type=int, default=DEFAULTS["box_corner"],
+                   help="direct: box encoder corner-MLP width")
+    p.add_argument("--box-width", type=int, default=DEFAULTS["box_width"],
+                   help="direct: box encoder per-box width")
     p.add_argument("--fixed-window", action="store_true",
                    help="always train on --window frames (direct: default alternates 16/40)")
     p.add_argument("--minutes", type=float, default=90.0, help="time budget per stage")

@@ -36,6 +36,12 @@ DEFAULTS = dict(
     grid_prob=0.5,  # share of windows noised at the few-step samplers' grid (999, 749, 499,
     # 249): the only steps the runtime ever queries; the rest uniform over 0..999
     smooth=5,  # binomial low-pass taps on the output (sigma 1 frame = 50 ms at 20 fps)
+    first_prob=0.35,  # share of windows at t = 999, the step every sampler starts from (and
+    # the only one a 1-step sampler takes): from pure noise everything must come from the
+    # boxes, which is what session 3's model learnt slowest (val 24 cm there vs 13 at t=499)
+    box_corner=32,  # box encoder corner-MLP width; 64 (sessions 1-3) made the encoder half of
+    # a CPU step (0.26 of 0.55 s at batch 32 x 40 frames x 6 boxes), 32/96 halves that
+    box_width=96,  # box encoder per-box width (attention across a frame's boxes)
 )
 
 

@@ -48,13 +48,14 @@ def box_synthesizer(box_drop: float):  # noqa: ANN201 - returns the sampler's bo
 
 
 def fit_normalizer(clips: list[ClipArrays], window: int, rng: np.random.Generator,
-                   windows: int = 4096, box_fn=None) -> Normalizer:  # noqa: ANN001
+                   windows: int = 4096, box_fn=None,  # noqa: ANN001
+                   heading: bool = False) -> Normalizer:
     """Feature statistics of training *windows* (yawed, anchored as the model sees them), not
     of whole clips: root x/z must be scaled by their spread inside a window."""
     from models.motion_repr import MOTION_DIM
 
     ident = Normalizer(np.zeros(MOTION_DIM, np.float32), np.ones(MOTION_DIM, np.float32))
-    sampler = WindowSampler(clips, ident, window, box_fn=box_fn)
+    sampler = WindowSampler(clips, ident, window, box_fn=box_fn, heading=heading)
     feats = [sampler.batch(rng, 256)["x0"].reshape(-1, MOTION_DIM)
              for _ in range(max(1, windows // 256))]
     return Normalizer.fit(np.concatenate(feats))
@@ -133,19 +134,22 @@ class Trainer:
             log(f"[{stage}] without sources {sorted(exclude)}: {len(clips)} train clips")
         box_fn = (box_synthesizer(DEFAULTS["box_drop"]) if stage in ("control", "direct")
                   else None)
+        heading = stage == "direct" and not getattr(args, "no_heading", False)
         norm_path = self.out / "normalizer.npz"
         if norm_path.exists():
             self.norm = Normalizer.load(norm_path)
         else:
             self.norm = fit_normalizer(clips, args.window, np.random.default_rng(args.seed),
-                                       box_fn=box_fn if stage == "direct" else None)
+                                       box_fn=box_fn if stage == "direct" else None,
+                                       heading=heading)
             if is_main_process():
                 self.norm.save(norm_path)
         self.train_sampler = WindowSampler(clips, self.norm, args.window,
-                                           text_drop=DEFAULTS["text_drop"], box_fn=box_fn)
+                                           text_drop=DEFAULTS["text_drop"], box_fn=box_fn,
+                                           heading=heading)
         val_clips, _ = load_clips(args.data, "val")
         val_sampler = WindowSampler(val_clips, self.norm, args.window, text_drop=0.0,
-                                    box_fn=box_fn)
+                                    box_fn=box_fn, heading=heading)
         self.val_batch = val_sampler.batch(np.random.default_rng(12345), 128)
         log(f"[{stage}] {len(clips)} train / {len(val_clips)} val clips loaded in "
             f"{time.time() - t0:.1f} s")
@@ -155,7 +159,10 @@ class Trainer:
         init = getattr(args, "init", None)
         if stage == "direct":
             self.model = BoxDenoiser(cfg, d_box=args.d_model, smooth=DEFAULTS["smooth"],
-                                     cross=getattr(args, "cross", False)).to(self.device)
+                                     cross=getattr(args, "cross", False),
+                                     box_corner=getattr(args, "box_corner", 64),
+                                     box_width=getattr(args, "box_width", 128),
+                                     frame="heading" if heading else "anchor").to(self.device)
             if init:
                 self._warm_start(self.model, Path(init), "teacher")
             if is_main_process():  # the config first, so a running run's checkpoint loads
@@ -243,10 +250,11 @@ class Trainer:
                 for k, v in batch.items()}
 
     def _noised(self, x0: torch.Tensor, t: torch.Tensor | None, noise_seed: int | None,
-                grid_prob: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                grid_prob: float, first_prob: float = 0.0,
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Steps t (B,) (given, or uniform with ``grid_prob`` of them on the few-step grid
-        999/749/499/249), x_t (B, T, D) and alpha_bar_t (B, 1, 1); a fixed ``noise_seed``
-        makes validation repeatable."""
+        999/749/499/249 and a further ``first_prob`` at 999), x_t (B, T, D) and alpha_bar_t
+        (B, 1, 1); a fixed ``noise_seed`` makes validation repeatable."""
         bsz = x0.shape[0]
         gen = None
         if noise_seed is not None:
@@ -258,6 +266,9 @@ class Trainer:
                     torch.randint(0, 4, (bsz,), device=self.device, generator=gen)]
                 pick = torch.rand(bsz, device=self.device, generator=gen) < grid_prob
                 t = torch.where(pick, grid, t)
+            if first_prob > 0:
+                first = torch.rand(bsz, device=self.device, generator=gen) < first_prob
+                t = torch.where(first, torch.full_like(t, NUM_STEPS - 1), t)
         noise = torch.randn(x0.shape, device=self.device, generator=gen)
         ab = self.alpha_bar[t][:, None, None]
         return t, ab.sqrt() * x0 + (1 - ab).sqrt() * noise, ab
@@ -297,7 +308,8 @@ class Trainer:
         positions, velocity, acceleration, planted-foot speed and a box-coverage hinge (all
         masked to real frames; no per-step weighting: x0 is predicted directly)."""
         x0 = b["x0"]
-        t, x_t, _ = self._noised(x0, t, noise_seed, grid_prob=DEFAULTS["grid_prob"])
+        t, x_t, _ = self._noised(x0, t, noise_seed, grid_prob=DEFAULTS["grid_prob"],
+                                 first_prob=DEFAULTS["first_prob"])
         pred = self.net(x_t, t, b["history"], b["hist_mask"], b["text"], b["text_keep"],
                         b["corners"], b["valid"])
         m = b["frame_mask"]  # (B, T)

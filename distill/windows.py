@@ -5,9 +5,10 @@ A batch is built from random windows of ``window`` frames (20 fps) of the traini
 * a random yaw about +Y (the boxes carry heading, so the model must read it from them);
 * the window frame of :mod:`models.motion_repr`: x/z shifted so the anchor is the origin. With
   boxes the anchor is :func:`models.motion_repr.box_anchor_xz` (the boxes' centroid at the
-  first frame with a box), exactly as the runtime computes it; without boxes (the prior stage,
+  first frame with a box), exactly as the runtime computes it, and with ``heading`` the window
+  is also turned to :func:`models.motion_repr.box_heading`; without boxes (the prior stage,
   or every box dropped) it is the root at the window's first frame plus Gaussian noise of
-  ``anchor_noise_m``;
+  ``anchor_noise_m``, unturned;
 * a history prefix of random length (0 half the time, else 1..window-1 frames) given to the model
   as known frames, which is how the streaming sampler continues published motion;
 * proxy boxes synthesised from the window's joints with the paper's augmentations
@@ -25,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from models.geometry import axis_angle_to_matrix
-from models.motion_repr import MOTION_DIM, Normalizer, box_anchor_xz, motion_to_features
+from models.motion_repr import MOTION_DIM, Normalizer, WindowFrame, motion_to_features
 from models.skeleton import CANONICAL, foot_contacts
 
 
@@ -71,7 +72,8 @@ class WindowSampler:
     3), valid (B, T, K))`` synthesises proxy boxes (None for the prior stage)."""
 
     def __init__(self, clips: list[ClipArrays], normalizer: Normalizer, window: int = 40,
-                 anchor_noise_m: float = 0.15, text_drop: float = 0.25, box_fn=None) -> None:  # noqa: ANN001
+                 anchor_noise_m: float = 0.15, text_drop: float = 0.25, box_fn=None,  # noqa: ANN001
+                 heading: bool = False) -> None:
         if not clips:
             raise ValueError("WindowSampler: no training clips")
         self.clips = clips
@@ -80,6 +82,7 @@ class WindowSampler:
         self.anchor_noise_m = anchor_noise_m
         self.text_drop = text_drop
         self.box_fn = box_fn
+        self.heading = heading  # also turn each window to its boxes' heading (box_heading)
         lengths = np.array([len(c.features) for c in clips], dtype=np.float64)
         # sample clips by how many windows they hold, so long clips are not under-used
         self.p = np.maximum(lengths - window + 1, 1.0)
@@ -113,17 +116,17 @@ class WindowSampler:
         out: dict[str, np.ndarray] = {}
         if self.box_fn is not None:
             corners, valid = self.box_fn(pos, rng)
-            for b in range(size):
-                a = box_anchor_xz(corners[b], valid[b])
-                if a is not None:
-                    anchors[b] = a
-            shift = np.stack([anchors[:, 0], np.zeros(size), anchors[:, 1]], axis=1)
-            corners = corners - (shift[:, None, None, None, :] * valid[..., None, None])
-            out["corners"], out["valid"] = corners.astype(np.float32), valid
+            corners = corners.astype(np.float32)
+            for b in range(size):  # each window in its boxes' frame, as the runtime sees it
+                wf = WindowFrame.from_boxes(corners[b], valid[b], self.heading, anchors[b])
+                corners[b] = wf.corners_to_window(corners[b], valid[b])
+                feats[b] = wf.features_to_window(feats[b])
+                pos[b] = wf.points_to_window(pos[b])
+            out["corners"], out["valid"] = corners, valid
         else:
             shift = np.stack([anchors[:, 0], np.zeros(size), anchors[:, 1]], axis=1)
-        feats[:, :, 0:3] -= shift[:, None].astype(np.float32)
-        pos -= shift[:, None, None].astype(np.float32)
+            feats[:, :, 0:3] -= shift[:, None].astype(np.float32)
+            pos -= shift[:, None, None].astype(np.float32)
         x0 = self.norm.normalize(feats)
         hist_len = np.where(rng.random(size) < 0.5, 0, rng.integers(1, t, size=size))
         hist_mask = (np.arange(t)[None] < hist_len[:, None]).astype(np.float32)

@@ -188,19 +188,27 @@ class BoxDenoiser(nn.Module):
     (attention over frames + a depthwise temporal convolution). The output head predicts x0
     directly and passes it through a fixed binomial low-pass over frames (``smooth`` taps,
     replicate padding), so frame-to-frame noise cannot reach the motion whatever the weights.
+    ``box_corner`` / ``box_width`` size the box encoder (its corner MLP and per-box width: the
+    encoder runs on every corner of every box of every frame, so it costs more than the
+    trunk); ``frame`` is the window frame of :mod:`models.motion_repr` it was trained in.
     """
 
     arch = "direct"
 
     def __init__(self, cfg: DenoiserConfig, d_box: int = 256, smooth: int = 5,
-                 cross: bool = False) -> None:
+                 cross: bool = False, box_corner: int = 64, box_width: int = 128,
+                 frame: str = "anchor") -> None:
         super().__init__()
         self.cfg = cfg
         self.d_box = d_box
         self.smooth = smooth
         self.cross = cross
+        self.box_corner, self.box_width = box_corner, box_width
+        if frame not in ("anchor", "heading"):
+            raise ValueError(f"BoxDenoiser: frame must be 'anchor' or 'heading', not {frame!r}")
+        self.frame = frame  # the window frame it was trained in (models.motion_repr)
         d = cfg.d_model
-        self.box_encoder = BoxEncoder(d_box)
+        self.box_encoder = BoxEncoder(d_box, d_corner=box_corner, d_box=box_width)
         if cross:  # per-box tokens that every block's frame tokens query
             self.box_tok = nn.Linear(self.box_encoder.box_proj.out_features, d)
             self.box_xattn = nn.ModuleList(BoxCrossAttention(d, cfg.n_heads)
@@ -240,12 +248,15 @@ class BoxDenoiser(nn.Module):
 
     def config_dict(self) -> dict:
         return {"arch": self.arch, "denoiser": asdict(self.cfg), "d_box": self.d_box,
-                "smooth": self.smooth, "cross": self.cross}
+                "smooth": self.smooth, "cross": self.cross, "box_corner": self.box_corner,
+                "box_width": self.box_width, "frame": self.frame}
 
 
 def build_model(meta: dict) -> nn.Module:
     """The model a saved ``teacher.json`` describes (``arch`` absent: the ControlNet model)."""
     cfg = DenoiserConfig.from_dict(meta["denoiser"])
     if meta.get("arch", "controlnet") == "direct":
-        return BoxDenoiser(cfg, meta["d_box"], meta.get("smooth", 5), meta.get("cross", False))
+        return BoxDenoiser(cfg, meta["d_box"], meta.get("smooth", 5), meta.get("cross", False),
+                           meta.get("box_corner", 64), meta.get("box_width", 128),
+                           meta.get("frame", "anchor"))
     return BoxMotionModel(cfg, meta["d_box"])

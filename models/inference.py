@@ -28,13 +28,14 @@ from pathlib import Path
 import numpy as np
 
 from models.diffusion import sample_consistency, sample_ddim
+from models.footlock import FootLock
 from models.geometry import matrix_to_quat
 from models.guidance import GuidanceConfig, guide_motion
 from models.motion_repr import (
     CONTACT,
     MOTION_DIM,
     Normalizer,
-    box_anchor_xz,
+    WindowFrame,
     features_to_motion,
     motion_to_features,
 )
@@ -189,6 +190,7 @@ class StreamingConfig:
     # shipped generator.json runs history 0, context 39, smooth 0.7: a 40-frame window, the
     # length its teacher was trained on (bench streaming: MPJPE 12.7 cm against 26.9 cm for
     # history 8 + 1 new frame, for 13 ms more per frame)
+    foot_lock: bool = False  # pin planted feet (models.footlock), after the smoothing
     smooth: float = 0.0  # causal alpha-beta blend of each new frame's features with the
     # constant-velocity prediction from the last two published frames: 0 = off, else the weight
     # of the prediction (0.5: poles at |z| = 0.71, no lag on constant-velocity motion)
@@ -228,13 +230,29 @@ def streaming_config(model_dir: str | Path, overrides: dict | None = None) -> St
                              ) from None
 
 
+def model_heading(model_dir: str | Path) -> bool:
+    """Whether a generator (or training) folder's model works in the heading-turned window
+    frame (``"frame": "heading"`` in its ``generator.json`` / ``teacher.json``)."""
+    for name in ("generator.json", "teacher.json"):
+        path = Path(model_dir) / name
+        if path.exists():
+            try:
+                return json.loads(path.read_text()).get("frame", "anchor") == "heading"
+            except (ValueError, AttributeError) as e:
+                raise ModelFileError(f"generator settings {path}: {type(e).__name__}: {e}"
+                                     ) from None
+    return False
+
+
 class StreamingGenerator:
     """Box frames in (one by one), skeleton frames out; published frames are never changed."""
 
     def __init__(self, denoiser: OnnxDenoiser, normalizer: Normalizer,
                  cfg: StreamingConfig | None = None, text_embedding: np.ndarray | None = None,
-                 scale: float | None = None) -> None:
+                 scale: float | None = None, heading: bool = False) -> None:
         cfg = cfg or StreamingConfig()
+        self.heading = heading  # the model's window frame is turned to the boxes' heading
+        self.foot_lock = FootLock()
         self.den = denoiser
         self.norm = normalizer
         self.cfg = cfg
@@ -261,6 +279,7 @@ class StreamingGenerator:
         ``threads``: onnxruntime intra-op threads."""
         d = Path(model_dir)
         cfg = streaming_config(d, kw.pop("cfg", {}))
+        kw.setdefault("heading", model_heading(d))
         return StreamingGenerator(OnnxDenoiser(d / "generator.onnx", threads=threads),
                                   load_normalizer(d / "normalizer.npz"), cfg, **kw)
 
@@ -268,6 +287,7 @@ class StreamingGenerator:
         self.text = np.zeros(384, np.float32) if embedding is None else embedding
 
     def reset(self) -> None:
+        self.foot_lock.reset()
         self.published.clear()
         self.boxes.clear()
         self.noise.clear()
@@ -348,20 +368,15 @@ class StreamingGenerator:
         boxes = list(self.boxes)[-t:]
         corners = np.stack([b[0] for b in boxes])  # (T, 8, 8, 3)
         valid = np.stack([b[1] for b in boxes])  # (T, 8)
-        # the window frame is anchored at the boxes (as in training), never at the generated
-        # root: a root that followed its own past would drift away from the boxes
-        anchor = box_anchor_xz(corners, valid)
-        if anchor is None:
-            anchor = hist[-1, [0, 2]] if h else np.zeros(2)
-        shift = np.array([anchor[0], 0.0, anchor[1]], np.float32)
-        hist_local = hist.copy()
-        if h:
-            hist_local[:, 0:3] -= shift
+        # the window frame is anchored (and, for heading models, turned) at the boxes, as in
+        # training, never at the generated root: a root that followed its own past would drift
+        wf = WindowFrame.from_boxes(corners, valid, self.heading,
+                                    hist[-1, [0, 2]] if h else None)
         history = np.zeros((1, t, MOTION_DIM), np.float32)
-        history[0, :h] = self.norm.normalize(hist_local) if h else 0.0
+        history[0, :h] = self.norm.normalize(wf.features_to_window(hist)) if h else 0.0
         hist_mask = np.zeros((1, t), np.float32)
         hist_mask[0, :h] = 1.0
-        c_local = (corners - shift)[None].astype(np.float32)
+        c_local = wf.corners_to_window(corners, valid)[None]
         v = valid[None]
         text = self.text[None].astype(np.float32)
         keep = np.array([float(np.linalg.norm(self.text) > 0)], np.float32)
@@ -385,13 +400,15 @@ class StreamingGenerator:
         if self.cfg.guidance and v[0, n0:].any():  # FK is per frame: guide the new ones only
             root[n0:], rot[n0:] = guide_motion(root[n0:], rot[n0:], c_local[0, n0:],
                                                v[0, n0:], GuidanceConfig())
-        new = motion_to_features(root[n0:] + shift, rot[n0:], contacts[n0:])  # world frame
-        if self.cfg.smooth > 0:
+        new = wf.features_to_world(motion_to_features(root[n0:], rot[n0:], contacts[n0:]))
+        if self.cfg.smooth > 0:  # in the world frame, where published frames live
             new = self._smooth(new)
-            root_w, rot_s, _ = features_to_motion(new)
-            root[n0:], rot[n0:] = root_w - shift, rot_s
-        pos = CANONICAL.fk(rot[n0:], root[n0:] + shift)[0]
-        quats = matrix_to_quat(rot[n0:])
+        root_w, rot_w, planted = features_to_motion(new)  # (n, 3), (n, 22, 3, 3) world
+        if self.cfg.foot_lock:  # an output filter: the published features stay as generated
+            rot_w = np.stack([self.foot_lock.step(r, q, c)
+                              for r, q, c in zip(root_w, rot_w, planted, strict=True)])
+        pos = CANONICAL.fk(rot_w, root_w)[0]
+        quats = matrix_to_quat(rot_w)
         if not (np.isfinite(new).all() and np.isfinite(pos).all() and np.isfinite(quats).all()):
             return self._drop_window()
         out = []
@@ -399,7 +416,7 @@ class StreamingGenerator:
             self.published.append(new[i])
             out.append(SkeletonOut(fid, ns, pos[i].astype(np.float32),
                                    quats[i].astype(np.float32),
-                                   (root[n0 + i] + shift).astype(np.float32),
+                                   root_w[i].astype(np.float32),
                                    new[i, CONTACT] > 0.5))
         self.pending = []
         assert quats.shape[1] == NUM_JOINTS

@@ -135,7 +135,30 @@ def test_direct_is_the_default_stage_and_records_its_training(trained_direct: Pa
     assert meta["arch"] == "direct"
     assert meta["trained"]["steps"] == 3
     assert meta["trained"]["exclude_source"] == ["nothing-by-this-name"]
+    assert meta["frame"] == "heading"  # the default window frame since session 4
     assert (trained_direct / "ckpt_direct.pt").exists()
+
+
+@pytest.mark.parametrize("heading", [False, True])
+def test_sampler_windows_are_in_their_boxes_frame(heading: bool) -> None:
+    from distill.trainer import box_synthesizer
+    from distill.windows import WindowSampler, clip_arrays
+    from models.motion_repr import MOTION_DIM, Normalizer, box_heading, features_to_positions
+
+    clips = []
+    for s in range(3):
+        loc, root = canonical_motion(t=48, seed=s)
+        clips.append(clip_arrays(root, loc, np.zeros(384, np.float32)))
+    ident = Normalizer(np.zeros(MOTION_DIM, np.float32), np.ones(MOTION_DIM, np.float32))
+    b = WindowSampler(clips, ident, 24, box_fn=box_synthesizer(0.0), heading=heading).batch(
+        np.random.default_rng(0), 16)
+    heads = [box_heading(c, v) for c, v in zip(b["corners"], b["valid"], strict=True)]
+    if heading:
+        assert np.allclose(heads, 0.0, atol=1e-4)
+    else:  # random yaws: the heading is spread out
+        assert np.std(heads) > 0.3
+    # features and positions stay the same motion in the same frame
+    assert np.allclose(features_to_positions(b["x0"]), b["positions"], atol=1e-3)
 
 
 def test_direct_loss_goes_down(tiny_dataset: Path, tmp_path: Path) -> None:

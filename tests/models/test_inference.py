@@ -160,3 +160,40 @@ def test_context_windows_without_history() -> None:
     assert [o.frame_id for o in outs] == list(range(9))  # one frame published per frame
     assert [n for n, _ in seen] == [1, 2, 3, 4, 5, 6, 6, 6, 6]  # up to context + 1 frames
     assert all(h == 0.0 for _, h in seen)  # nothing is given as history
+
+
+def _turned(corners: np.ndarray, yaw: float) -> np.ndarray:
+    return (corners.astype(np.float64) @ g.axis_angle_to_matrix(np.array([0.0, yaw, 0.0])).T
+            ).astype(np.float32)
+
+
+@pytest.mark.parametrize("heading", [False, True])
+def test_heading_models_turn_with_the_boxes(heading: bool) -> None:
+    """A model in the heading-turned window frame sees the same input when the whole scene
+    turns about +Y, so its output turns with the boxes: root and pelvis both."""
+
+    def den(x_t, t, history, hist_mask, text, keep, corners, valid):  # noqa: ANN001, ANN202
+        out = np.zeros_like(x_t)  # root at the boxes' centroid, pelvis along the window x
+        w = valid[..., None, None].astype(np.float32)
+        out[..., 0:3] = (corners * w).sum((2, 3)) / np.maximum(8 * w.sum((2, 3)), 1)
+        out[..., 3:9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+        return out
+
+    def run(yaw: float) -> list:
+        gen = StreamingGenerator(den, _normalizer(), StreamingConfig(
+            history=0, context=4, steps=1, sampler="consistency", guidance=False),
+            heading=heading)
+        outs = []
+        for i in range(6):
+            c, v = _box_frame(i)
+            c = c * np.array([4.0, 1.0, 1.0], np.float32)  # a clear long axis along x
+            outs += gen.push(i, i, _turned(c, yaw), v)
+        return outs
+
+    yaw = 0.5
+    a, b = run(0.0), run(yaw)
+    r = g.axis_angle_to_matrix(np.array([0.0, yaw, 0.0]))
+    for oa, ob in zip(a, b, strict=True):
+        assert np.allclose(ob.root, r @ oa.root, atol=1e-4)  # the anchor turns either way
+        turned = np.allclose(ob.positions, oa.positions @ r.T, atol=1e-4)
+        assert turned == heading  # the pose turns only when the frame has a heading
