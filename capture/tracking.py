@@ -28,6 +28,11 @@ import numpy as np
 
 from capture.onnx_models import OnnxModel
 
+#: Shi-Tomasi block size (px), and how far past a mask's bounding box the corner search reads:
+#: the block's half plus the 3x3 Sobel's reach, so a pixel's score is the whole image's.
+CORNER_BLOCK = 5
+ROI_PAD = CORNER_BLOCK // 2 + 2
+
 
 @dataclass
 class TrackerConfig:
@@ -117,13 +122,22 @@ class LKTracker:
         if cv2.countNonZero(mask) == 0:
             return np.zeros((0, 2), np.float32)
         c = self.cfg
-        corners = cv2.goodFeaturesToTrack(gray, c.max_per_part, c.quality, c.min_distance,
-                                          mask=mask, blockSize=5)
-        pts = np.zeros((0, 2), np.float32) if corners is None else corners.reshape(-1, 2)
+        # only the mask's bounding box (plus the corner detector's reach) is searched: the same
+        # corners as the whole image gives, at a fraction of the cost for a small part
+        x, y, w, h = cv2.boundingRect(mask)
+        x0, y0 = max(x - ROI_PAD, 0), max(y - ROI_PAD, 0)
+        x1, y1 = min(x + w + ROI_PAD, gray.shape[1]), min(y + h + ROI_PAD, gray.shape[0])
+        sub = np.ascontiguousarray(mask[y0:y1, x0:x1])
+        corners = cv2.goodFeaturesToTrack(np.ascontiguousarray(gray[y0:y1, x0:x1]),
+                                          c.max_per_part, c.quality, c.min_distance, mask=sub,
+                                          blockSize=CORNER_BLOCK)
+        origin = np.array([x0, y0], np.float32)
+        pts = (np.zeros((0, 2), np.float32) if corners is None
+               else corners.reshape(-1, 2) + origin)
         if len(pts) < c.min_per_part:  # textureless part: a grid over the mask
-            ys, xs = np.nonzero(mask)
+            ys, xs = np.nonzero(sub)
             step = max(1, len(xs) // c.min_per_part)
-            grid = np.stack([xs[::step], ys[::step]], 1).astype(np.float32)
+            grid = np.stack([xs[::step] + x0, ys[::step] + y0], 1).astype(np.float32)
             pts = np.concatenate([pts, grid[: c.min_per_part - len(pts)]])
         return pts
 

@@ -109,3 +109,38 @@ def test_tracks_that_do_not_move_with_their_part_are_dropped() -> None:
     keep = tr._rigid_vote(old, new, np.ones(n, bool))
     assert not keep[:4].any() and keep[4:].all()
     np.testing.assert_allclose(tr.motions[0][:, 2], [3.0, -2.0], atol=0.05)
+
+
+def test_query_features_searched_in_the_mask_box_equal_the_whole_image_search() -> None:
+    import cv2
+
+    from capture.sources.synthetic import SyntheticScene
+    from capture.tracking import CORNER_BLOCK
+
+    scene = SyntheticScene("humanoid6")
+    tr = LKTracker()
+    c = tr.cfg
+    masks = []
+    for i in (0, 40):
+        f = scene.render(i)
+        gray = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
+        masks += [(gray, (f.gt.labels == k + 1).astype(np.uint8)) for k in range(6)
+                  if (f.gt.labels == k + 1).sum() > 50]
+    edge = np.zeros_like(gray)
+    edge[:40, :60] = 1  # touches the image border
+    edge[400:, 590:] = 1  # and a second blob far away: the box is most of the image
+    masks.append((gray, edge))
+    cornered = 0
+    for g, m in masks:
+        want = cv2.goodFeaturesToTrack(g, c.max_per_part, c.quality, c.min_distance, mask=m,
+                                       blockSize=CORNER_BLOCK).reshape(-1, 2)
+        got = tr._features(g, m)
+        np.testing.assert_array_equal(got[: len(want)], want)  # the same corners, in order
+        assert len(got) == max(len(want), c.min_per_part)  # topped up on a grid when few
+        cornered += len(want) >= c.min_per_part
+    assert cornered >= len(masks) // 2
+    tiny = np.zeros_like(gray)
+    tiny[200:203, 300:305] = 1  # no corners: the grid fallback, inside the mask
+    pts = tr._features(np.full_like(gray, 128), tiny)
+    assert len(pts) == c.min_per_part
+    assert np.all(tiny[pts[:, 1].astype(int), pts[:, 0].astype(int)] == 1)
