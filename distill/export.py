@@ -61,7 +61,8 @@ def load_teacher(model_dir: str | Path) -> torch.nn.Module:
     elif (d / "ckpt_direct.pt").exists():  # a run still training: its latest checkpoint
         from distill.trainer import load_weights
 
-        state = load_weights(d / "ckpt_direct.pt")["model"]
+        ck = load_weights(d / "ckpt_direct.pt")
+        state = ck.get("ema", ck["model"])  # the weight average, as teacher.pt will hold
     else:
         raise FileNotFoundError(f"{d}: no teacher.pt (or ckpt_direct.pt of a running run)")
     model.load_state_dict(state)

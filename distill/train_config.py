@@ -41,6 +41,9 @@ DEFAULTS = dict(
     # boxes, which is what session 3's model learnt slowest (val 24 cm there vs 13 at t=499)
     box_corner=32,  # box encoder corner-MLP width; 64 (sessions 1-3) made the encoder half of
     # a CPU step (0.26 of 0.55 s at batch 32 x 40 frames x 6 boxes), 32/96 halves that
+    ema_decay=0.999,  # direct stage: weights averaged over ~1000 steps are what is saved and
+    # validated; at a few thousand CPU steps at a high learning rate the raw weights swing
+    # (session 4: eval MPJPE 19.8 -> 27.5 -> 21.3 cm between checkpoints 450 steps apart)
     box_width=96,  # box encoder per-box width (attention across a frame's boxes)
 )
 

@@ -186,6 +186,13 @@ class Trainer:
         else:
             params = list(self.model.prior.parameters())
         self.params = params
+        # the direct stage keeps an exponential moving average of its weights: the saved and
+        # validated model (see DEFAULTS["ema_decay"])
+        self.ema = None
+        if stage == "direct":
+            import copy
+
+            self.ema = copy.deepcopy(self.model).eval().requires_grad_(False)
         self.opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=DEFAULTS["weight_decay"])
         self.step = 0
         self.elapsed = 0.0
@@ -227,6 +234,8 @@ class Trainer:
     def _load_checkpoint(self) -> None:
         ck = load_weights(self.ckpt_path, self.device)
         self.model.load_state_dict(ck["model"])
+        if self.ema is not None:  # checkpoints before the average start it from the weights
+            self.ema.load_state_dict(ck.get("ema", ck["model"]))
         self.opt.load_state_dict(ck["opt"])
         self.step, self.elapsed, self.history = ck["step"], ck["elapsed"], ck["history"]
         self.rng.bit_generator.state = ck["rng"]
@@ -237,7 +246,8 @@ class Trainer:
         if not is_main_process():
             return
         tmp = self.ckpt_path.with_suffix(".tmp")
-        torch.save({"model": self.model.state_dict(), "opt": self.opt.state_dict(),
+        extra = {"ema": self.ema.state_dict()} if self.ema is not None else {}
+        torch.save({"model": self.model.state_dict(), "opt": self.opt.state_dict(), **extra,
                     "step": self.step, "elapsed": self.elapsed,
                     "history": plain(self.history),
                     "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state()},
@@ -340,7 +350,11 @@ class Trainer:
 
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
+        """Validation figures of the saved model (the weight average when there is one)."""
         self.model.eval()
+        net = self.net
+        if self.ema is not None:
+            self.net = self.ema
         b = self._tensors(self.val_batch)
         out: dict[str, float] = {}
         for tv in ((999, 499, 100) if self.stage == "direct" else (100, 500, 900)):
@@ -348,6 +362,7 @@ class Trainer:
             _, stats = self.loss(b, t, noise_seed=tv)
             out[f"val_mse_t{tv}"] = stats["mse"]
             out[f"val_mpjpe_m_t{tv}"] = stats["mpjpe_m"]
+        self.net = net
         self.model.train()
         return out
 
@@ -384,6 +399,12 @@ class Trainer:
             loss.backward()
             torch.nn.utils.clip_grad_norm_(self.params, 1.0)
             self.opt.step()
+            if self.ema is not None:
+                with torch.no_grad():
+                    d = min(DEFAULTS["ema_decay"], (1 + self.step) / (10 + self.step))
+                    for pe, pm in zip(self.ema.parameters(), self.model.parameters(),
+                                      strict=True):
+                        pe.lerp_(pm, 1.0 - d)
             self.step += 1
             ema = stats if ema is None else {k: 0.98 * ema[k] + 0.02 * v for k, v in stats.items()}
             if self.step % 50 == 0:
@@ -403,8 +424,8 @@ class Trainer:
         if is_main_process():
             if self.stage == "prior":
                 torch.save(self.model.prior.state_dict(), self.out / "prior.pt")
-            elif self.stage == "direct":
-                torch.save(self.model.state_dict(), self.out / "teacher.pt")
+            elif self.stage == "direct":  # the weight average is the trained model
+                torch.save(self.ema.state_dict(), self.out / "teacher.pt")
                 meta = {**self.model.config_dict(), "trained": {
                     "steps": self.step, "minutes": self.elapsed / 60,
                     "exclude_source": sorted(getattr(self.args, "exclude_source", None) or [])}}
