@@ -43,7 +43,16 @@ import numpy as np
 from capture.boxes import BoxConfig, Measurement, PartBox, surface_points
 from capture.lifting import backproject, base_pixel, pixels_to_rays, ray_ground_depth, sample_depth
 from capture.sfm import PartStructure, SfmConfig
-from capture.silhouette import SilhouetteConfig, outline_points, refine_silhouette
+from capture.silhouette import (
+    CoverMap,
+    OutlineInitConfig,
+    SilhouetteConfig,
+    better_outline_box,
+    outline_box_hypotheses,
+    outline_points,
+    refine_silhouette,
+    usable_outline,
+)
 from capture.tracking import LKTracker
 from capture.types import CameraIntrinsics
 from models.geometry import (
@@ -93,11 +102,29 @@ class FitConfig:
     outline_max_area: float = 2.5  # ... and its outline at most this x the part's usual area
     assumed_distance_m: float = 1.0  # monocular: object distance when its ray misses the ground
     sfm: SfmConfig = field(default_factory=SfmConfig)  # monocular structure from motion
-    # monocular silhouette lock (capture.silhouette); None = off. Off by default: from the
-    # true box it tracks box1 walk to 4-10 deg, but from the prompt's guessed box (up to 48
-    # deg off: a part turned away from the camera) it locks a wrong box onto the outline by
-    # moving it in depth (6 parts walk: translation 5.3 -> 16.8 cm)
-    silhouette: SilhouetteConfig | None = None
+    # monocular silhouette lock (capture.silhouette) of the parts whose box was fitted to their
+    # outline (outline_init); None = off. From the prompt's mid-plane box (up to 48 deg off) it
+    # locked a wrong box; from the outline's box it holds it (box1 walk: 27 -> 3.4 deg). The
+    # tracks get a tenth of the weight: they slide 1-1.5 px in a second and pulled the head of
+    # humanoid6 from 2 to 30 deg at 0.35 (the outline alone holds it at 2-5 deg)
+    silhouette: SilhouetteConfig | None = field(
+        default_factory=lambda: SilhouetteConfig(track_weight=0.1, iters=6))
+    # monocular starting box from the mask's outline (capture.silhouette.outline_box_hypotheses:
+    # the box orientation and extents whose projection fits the outline, upright prior); None
+    # = the mask's 2D PCA footprint on the mid-plane (PartBox.from_mask)
+    outline_init: OutlineInitConfig | None = field(default_factory=OutlineInitConfig)
+    # monocular re-detection: every this many frames (one part per frame at most) the outline
+    # search runs again on a measured part's mask; a box explaining the outline better than
+    # the tracked one by redetect_margin_px (and turned at least outline_init.distinct_deg
+    # from it) replaces it (the part frame is re-based, its tracks re-anchored). 0 = off
+    redetect_every: int = 0
+    # the outline start and lock only for a part whose outline is at least this share its own
+    # (not along another part): a puppet's touching parts hide each other's edges, and a box
+    # fitted to what is left is wrong (upper4/humanoid6 walk: rotation 29/38 -> 50/37 deg with
+    # the lock on every part); such parts keep the mid-plane box and PnP
+    outline_min_own: float = 0.9
+    redetect_margin_px: float = 0.3
+    redetect_size: float = 1.6  # ... and with each sorted half extent within this factor
     retri_frames: int = 8  # monocular: frames of poses and pixels kept to re-triangulate anchors
     retri_min_deg: float = 3.0  # ... once the part turned this much over them (parallax)
     retri_max_px: float = 1.5  # a re-triangulated anchor must reproject this well everywhere
@@ -108,6 +135,7 @@ class FitConfig:
     # structure (3-4 mm off on a 3 cm part) made poses worse than the silhouette lock alone
     # (box1 walk from the true box: 11-17 deg against 4-10 deg)
     lock_fit_px: float = 1.5  # a lock whose outline is further off than this is a guess
+    lock_min_area: float = 0.85  # no lock while the mask shows less than this x its usual area
     rebox_min_points: int = 10  # structure points (seen in >= 2 keyframes) to re-make a box
     rebox_deg: float = 15.0  # re-make it again once the keyframes span this much more rotation
     sfm_until_boxed: bool = False  # adjust only until the box is made from the structure
@@ -142,6 +170,10 @@ class PartFitter:
         self._mask_offset: dict[int, np.ndarray] = {}  # part -> box centre px - mask centroid
         self._lock_ok: dict[int, bool] = {}  # part -> its last silhouette lock fitted
         self._stats: tuple[np.ndarray, np.ndarray] | None = None  # this frame's label_stats
+        self._detected: list[int] = []  # per part: frame of its last outline search
+        self._outlined: list[bool] = []  # per part: its box was fitted to its outline
+        self._from_outline = False  # the last make_box fitted the outline
+        self.redetected: list[bool] = []  # per part: box replaced by re-detection this frame
         self.fresh: list[bool] = []  # per part: pose measured in the last frame
         self.confident: list[bool] = []  # ... with quality >= outline_quality
         self.low_confidence: list[bool] = []  # ... resting on the relief guess or the mask only
@@ -158,6 +190,9 @@ class PartFitter:
         self.confident.append(False)
         self.low_confidence.append(False)
         self.rebased.append(False)
+        self._detected.append(self.frame_no)
+        self._outlined.append(False)
+        self.redetected.append(False)
 
     # ------------------------------------------------------------------ making boxes
 
@@ -185,6 +220,7 @@ class PartFitter:
         """A box for part k from this frame: PCA of its depth pixels, else (monocular, or too
         few depth pixels) its mask lifted onto the mid-plane."""
         mask = labels == k + 1
+        self._from_outline = False
         if depth is not None:
             box = PartBox.from_depth(mask, depth, self.intr, self.world_from_camera,
                                      self.cfg.boxes)
@@ -192,14 +228,56 @@ class PartFitter:
                 return box
         if plane is None:
             plane = self.mid_plane(labels)
+        if self.cfg.outline_init is not None:
+            box = self._box_from_outline(mask, labels, plane)
+            if box is not None:
+                self._from_outline = True
+                return box
         return PartBox.from_mask(mask, plane[0], plane[1], self.intr, self.world_from_camera,
                                  self.cfg.boxes)
+
+    def _own_share(self, mask: np.ndarray, labels: np.ndarray) -> float:
+        """Share of the part's outline that is its own edge (not along another part or the
+        image border: :func:`capture.silhouette.usable_outline`)."""
+        lock = self.cfg.silhouette or SilhouetteConfig()
+        _, own = usable_outline(mask, (labels > 0) & ~mask, 4 * lock.outline_points,
+                                lock.contact_px)
+        return float(own.mean()) if len(own) else 0.0
+
+    def _box_from_outline(self, mask: np.ndarray, labels: np.ndarray,
+                          plane: tuple[np.ndarray, np.ndarray]) -> PartBox | None:
+        """Monocular: the box whose projection best fits the mask's outline
+        (:func:`capture.silhouette.outline_box_hypotheses`), its centre at the depth where the
+        mask centroid's ray meets the mid-plane; None when the outline is too short or the ray
+        misses the plane."""
+        n, centroid = label_stats(mask.astype(np.uint8), 1)
+        if (n[0] < self.cfg.follow_min_px
+                or self._own_share(mask, labels) < self.cfg.outline_min_own):
+            return None
+        ray = self.world_from_camera[:3, :3] @ pixels_to_rays(self.intr, centroid[0])[0]
+        origin = self.world_from_camera[:3, 3]
+        denom = float(ray @ plane[1])
+        if abs(denom) < 1e-6:
+            return None
+        z = float((plane[0] - origin) @ plane[1]) / denom  # rays have camera z = 1: s = depth
+        if z <= 0.05:
+            return None
+        cam_from_world = invert_transform(self.world_from_camera)
+        hyps = outline_box_hypotheses(self.intr.matrix, mask, z,
+                                      cam_from_world[:3, :3] @ np.array([0.0, 1.0, 0.0]),
+                                      self.cfg.outline_init, (labels > 0) & ~mask,
+                                      self.cfg.silhouette)
+        if not hyps:
+            return None
+        cam_from_part, half, _ = hyps[0]
+        return PartBox(self.world_from_camera @ cam_from_part, -half, half, self.cfg.boxes)
 
     def start(self, k: int, labels: np.ndarray, depth: np.ndarray | None,
               plane: tuple[np.ndarray, np.ndarray] | None) -> PartBox | None:
         """(Re)start part k from a prompt frame; None when no box can be made."""
         box = self.make_box(k, labels, depth, plane)
         self.parts[k] = box
+        self._outlined[k] = self._from_outline
         self._areas[k].clear()
         self._hist[k].clear()
         self.structure[k].reset()
@@ -262,6 +340,7 @@ class PartFitter:
         fresh = self.make_box(k, labels, depth, plane)
         if fresh is None:
             return False
+        outlined = self._from_outline
         c_old = old.world_from_part @ np.append((old.lo + old.hi) / 2, 1.0)
         c_new = fresh.world_from_part @ np.append((fresh.lo + fresh.hi) / 2, 1.0)
         if np.linalg.norm(c_new[:3] - c_old[:3]) > self.cfg.max_jump_m:
@@ -277,6 +356,7 @@ class PartFitter:
             (old.lo + old.hi) / 2))
         self.structure[k].reset()  # its keyframes' poses were in the old part frame
         self._pending.pop(k, None)
+        self._outlined[k] = outlined
         return True
 
     def shows_more(self, k: int, labels: np.ndarray) -> bool:
@@ -327,6 +407,9 @@ class PartFitter:
                 for k in [k for k in self._pending if self._boxed_span[k] > 0]:
                     del self._pending[k]
             self._keep_together(meas)
+            self.redetected = [False] * len(self.parts)
+            if self.cfg.redetect_every and self.cfg.outline_init is not None:
+                self._redetect(tracker, labels, meas)
             if self._pending and self.cfg.use_sfm:  # one adjustment per frame: the oldest
                 k = min(self._pending, key=self._pending.__getitem__)
                 del self._pending[k]
@@ -337,7 +420,8 @@ class PartFitter:
                     continue
                 if m.n_points:
                     self._remember_offset(k, labels)
-                locked = self.cfg.silhouette is None or self._lock_ok.get(k, False)
+                locked = (self.cfg.silhouette is None or not self._outlined[k]
+                          or self._lock_ok.get(k, False))
                 if (not (self.structure[k].confident or self._boxed_span[k] > 0)
                         or m.n_points == 0 or not locked):
                     self.low_confidence[k] = True
@@ -395,7 +479,7 @@ class PartFitter:
             pose, q, inl = box.fit_pnp(anchors, pix, self.intr, self.world_from_camera)
             if pose is not None:
                 bad[idx[~inl]] = True
-        if depth is None and self.cfg.silhouette is not None and (
+        if depth is None and self.cfg.silhouette is not None and self._outlined[k] and (
                 not self.cfg.lock_after_box or self._boxed_span[k] > 0):
             locked = self._lock(k, box, labels, pose, anchors[~bad[idx]], pix[~bad[idx]])
             self._lock_ok[k] = False
@@ -430,14 +514,31 @@ class PartFitter:
         (or the last pose): (world_from_part, observed faces (6,) of the refined extent,
         median outline distance px) or None when the outline is too short."""
         c = self.cfg.silhouette
-        outline = outline_points(labels == k + 1, c.outline_points)
+        mask = labels == k + 1
+        usual = float(np.median(self._areas[k])) if self._areas[k] else 0.0
+        if np.count_nonzero(mask) < self.cfg.lock_min_area * usual:
+            return None  # something unlabelled (a hand) cuts its outline: no lock this frame
+        if c.own_edges:
+            outline, own = usable_outline(mask, (labels > 0) & ~mask, c.outline_points,
+                                          c.contact_px)
+            if own.mean() < self.cfg.outline_min_own:
+                return None  # too little of its outline is its own: no lock this frame
+            outline = outline[own]
+        else:
+            outline = outline_points(mask, c.outline_points)
         if len(outline) < c.min_outline:
             return None
         cam_from_world = invert_transform(self.world_from_camera)
         start = cam_from_world @ (pose if pose is not None else box.world_from_part)
+        cover = CoverMap(labels > 0, mask) if c.cover_weight > 0 else None
         cam, lo, hi, fit_px = refine_silhouette(self.intr.matrix, start, box.lo, box.hi,
                                                 outline, anchors, pixels, c,
-                                                extent=c.learn_extent)
+                                                extent=c.learn_extent, cover=cover)
+        if c.learn_extent:  # an axis the view looks along can grow unseen: keep proportions
+            mid, half = (lo + hi) / 2, (hi - lo) / 2
+            middle = float(np.sort(half)[1])
+            half = np.clip(half, c.min_aspect * middle, c.max_aspect * middle)
+            lo, hi = mid - half, mid + half
         faces = np.stack([lo, hi], axis=1).ravel() if c.learn_extent else None  # (-x, +x, ..)
         return self.world_from_camera @ cam, faces, fit_px
 
@@ -563,6 +664,49 @@ class PartFitter:
         self.structure[k].transform(new_from_part)
         self.rebased[k] = True
         return True
+
+    def _redetect(self, tracker: LKTracker, labels: np.ndarray,
+                  meas: list[Measurement | None]) -> None:
+        """Monocular re-detection (``redetect_every``): the measured part searched longest ago
+        gets a fresh outline search at its current depth; a clearly better box replaces its
+        box (orientation, extent, position), its tracks are re-anchored on it and its part
+        frame re-based (:attr:`rebased`; the caller resets its window)."""
+        due = [k for k, m in enumerate(meas) if m is not None and self.parts[k] is not None
+               and self.frame_no - self._detected[k] >= self.cfg.redetect_every]
+        if not due:
+            return
+        k = min(due, key=self._detected.__getitem__)
+        self._detected[k] = self.frame_no
+        box = self.parts[k]
+        c = self.cfg.outline_init
+        mask = labels == k + 1
+        cam_from_world = invert_transform(self.world_from_camera)
+        cam_from_part = cam_from_world @ box.world_from_part
+        up = cam_from_world[:3, :3] @ np.array([0.0, 1.0, 0.0])
+        got = better_outline_box(self.intr.matrix, mask, cam_from_part, box.lo, box.hi, up, c,
+                                 self.cfg.redetect_margin_px, (labels > 0) & ~mask,
+                                 self.cfg.silhouette)
+        if got is None:
+            return
+        pose, half = got
+        r_old = cam_from_part[:3, :3]
+        ratio = np.sort(half) / np.maximum(np.sort(box.half), 1e-4)
+        if np.any(ratio > self.cfg.redetect_size) or np.any(ratio < 1 / self.cfg.redetect_size):
+            return  # not the same box (an axis along the view, or a partial mask)
+        # the new box turned by the symmetry closest to the old frame (orientation carries on)
+        s = max(_SYMMETRIES, key=lambda m: np.trace(r_old.T @ pose[:3, :3] @ m))
+        half_s = np.abs(s.T @ half)
+        box.world_from_part = self.world_from_camera @ make_transform(pose[:3, :3] @ s,
+                                                                      pose[:3, 3])
+        box.lo, box.hi = -half_s, half_s
+        self.anchor(k, tracker, None)
+        self.structure[k].reset()
+        self._pending.pop(k, None)
+        self._hist[k].clear()
+        self.rebased[k] = self.redetected[k] = self._outlined[k] = True
+        m = meas[k]
+        meas[k] = Measurement(box.world_from_part, min(m.quality, self.cfg.low_quality), None,
+                              m.n_points)
 
     def _keep_together(self, meas: list[Measurement | None]) -> None:
         """Monocular adjacency: a puppet's parts touch. Depth along its viewing ray is what a

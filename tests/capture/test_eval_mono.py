@@ -37,3 +37,39 @@ def test_bobbing_camera_moves_only_its_height() -> None:
     frame = scene.render(quarter)
     assert np.allclose(frame.world_from_camera, moved)  # the frame tells the truth ...
     assert frame.gt is not None  # ... and the ground truth stays in the world frame
+
+
+def _mono_box1_errors(fit) -> list[float]:  # noqa: ANN001 - a FitConfig or None
+    """Per-frame orientation error (deg) of the monocular box of the box1 scene (30 frames)."""
+    from capture.eval import _clicks, box_rot_err_deg
+    from capture.pipeline import CapturePipeline, PipelineConfig
+    from capture.sources.synthetic import SyntheticScene
+    from models.geometry import box_to_corners
+
+    scene = SyntheticScene("box1", seed=1)
+    pipe = CapturePipeline(PipelineConfig(use_depth=False, fit=fit,
+                                          world_from_camera=scene.world_from_camera.copy()))
+    f = scene.render(0)
+    pipe.prompt(_clicks(f.gt.labels, scene.part_names), f)
+    errs = []
+    for i in range(30):
+        if i:
+            f = scene.render(i)
+            pipe.process(f)
+        b = pipe.parts[0]
+        centre = b.world_from_part[:3, :3] @ ((b.lo + b.hi) / 2) + b.world_from_part[:3, 3]
+        corners = box_to_corners(centre, b.world_from_part[:3, :3], b.half)
+        errs.append(box_rot_err_deg(corners, f.gt.world_from_part[0], f.gt.half_extents[0]))
+    return errs
+
+
+def test_monocular_box_starts_from_its_outline_and_holds_it() -> None:
+    """Without depth the default fit starts the box from its outline and locks it there
+    (within 10 deg all along the first second); the mid-plane guess it replaced (outline start
+    and lock off) is tens of degrees off."""
+    from capture.fitting import FitConfig
+
+    errs = _mono_box1_errors(FitConfig())
+    assert errs[0] < 10.0 and max(errs) < 10.0
+    old = _mono_box1_errors(FitConfig(outline_init=None, silhouette=None))
+    assert old[0] > 20.0 and np.mean(old) > 2 * np.mean(errs)
