@@ -17,6 +17,11 @@ frame interval): this is the latency a user sees. The live box stage predicts th
 up to 25 ms after the newest frame (:mod:`rt.resample`, ``lead_ms``) instead of waiting for
 the next one, so such an instant's figure is lower by up to that lead than its frame's.
 
+A resampled stream's first stamp is its camera frame's, not its depicted instant's, so it feeds
+a stage's figure only where no camera-rate stream has that stage (:data:`RESAMPLED_STREAMS`):
+since the track stage resamples in its own process, ``boxes`` and ``boxes_cam`` carry the same
+stamps, and ``boxes`` would otherwise add its resampling offset to the capture stage's figure.
+
 Figures are milliseconds; summaries are ``{"p50", "p95", "p99", "max", "n"}``.
 """
 
@@ -32,6 +37,10 @@ import numpy as np
 
 from rt.messages import DataMessage
 
+#: Streams whose ``capture_ns`` is a depicted grid instant (rt.resample), not a camera frame's.
+RESAMPLED_STREAMS = frozenset({"boxes"})
+#: ... they rank behind every camera-rate stream as the source of a stage's figure.
+RESAMPLED_RANK = 1000
 #: Seconds of history behind the live status line's percentiles and fps.
 LIVE_WINDOW_S = 5.0
 #: Bucket length of the flatness check (``p95_per_minute``).
@@ -96,7 +105,7 @@ class LatencyReport:
         recv = time.monotonic_ns() if recv_ns is None else recv_ns
         t = self.clock()
         self.glass.setdefault(stream, Series()).add((recv - msg.capture_ns) / 1e6, t, self.t0)
-        n = len(msg.stamps)
+        n = len(msg.stamps) + (RESAMPLED_RANK if stream in RESAMPLED_STREAMS else 0)
         prev = msg.capture_ns
         for stage, ns in msg.stamps:
             src = self._stage_source.get(stage)

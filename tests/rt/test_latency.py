@@ -77,3 +77,21 @@ def test_unavailable_output_is_reported_as_such() -> None:
     assert j["glass_to_skeleton_ms"] is None and j["skeleton_unavailable"] == "no model"
     assert j["glass_to_boxes_ms"]["n"] == 0
     assert "skeleton: unavailable" in rep.status_line(["boxes", "skeleton"])
+
+
+def test_resampled_boxes_with_the_camera_streams_stamps_do_not_feed_the_stage_figures() -> None:
+    # the track stage resamples in its own process: a grid instant 30 ms before its frame
+    # carries that frame's capture and track stamps
+    rep = LatencyReport()
+    b = 10_000 * MS
+    frame = box_frame(1, capture_ns=b).with_stamp("capture", b + 2 * MS)
+    frame = frame.with_stamp("track", b + 40 * MS)
+    rep.observe("boxes_cam", frame, recv_ns=b + 41 * MS)
+    grid = box_frame(1, capture_ns=b - 30 * MS)
+    for stage, ns in frame.stamps:
+        grid = grid.with_stamp(stage, ns)
+    rep.observe("boxes", grid, recv_ns=b + 41 * MS)
+    j = rep.to_json(["boxes"])
+    assert j["stages_ms"]["capture"]["n"] == 1 and j["stages_ms"]["capture"]["p50"] == 2.0
+    assert j["stages_ms"]["track"]["n"] == 1 and j["stages_ms"]["track"]["p50"] == 38.0
+    assert j["glass_to_boxes_ms"]["p50"] == 71.0  # the user-facing figure keeps the offset
