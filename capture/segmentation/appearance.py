@@ -92,6 +92,10 @@ class AppearanceConfig:
     part_motion: bool = True  # flow-warped labels checked against each part's affine motion
     motion_samples: int = 100  # interior pixels per part for that fit
     motion_px: float = 1.0  # work px: RANSAC threshold of the fit
+    rare_mass: float = 0.95  # a part's prompt-time colours that make up this share of its
+    # clicked sample, the rarest of them ...
+    rare_frac: float = 0.5  # ... times this: a colour rarer is not the part's (a hand's skin
+    # beside a plush's fur: 20-100x rarer in the fur's model than the fur's own colours); 0: off
     reseed: bool = True  # a part shrunk below lost_area re-seeds from blobs of its colour
     reseed_min: float = 0.08  # of its prompt-time area: the smallest blob that re-seeds it
     geodesic_split: bool = False  # prompt: where same-coloured parts' regions overlap, split
@@ -176,6 +180,8 @@ class AppearanceSegmenter:
         self._maps: tuple[np.ndarray, np.ndarray] | None = None  # this frame's flow lookup
         self.dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
         self._k3 = np.ones((3, 3), np.uint8)
+        self.support: dict[int, float] = {}  # part -> prompt-time colour density below which
+        # a pixel is not that part
 
     # ------------------------------------------------------------------ helpers
 
@@ -504,6 +510,12 @@ class AppearanceSegmenter:
         areas = np.bincount(labels.ravel(), minlength=max(self.fg) + 2)
         for k in seeds:
             self.area0[k] = int(areas[k + 1])
+            if self.cfg.rare_frac > 0:
+                # what "a colour this part shows" means: the density of the rarest of the
+                # colours that make up rare_mass of its clicked sample
+                d = np.sort(self.fg0[k])[::-1]
+                at = int(np.searchsorted(np.cumsum(d), self.cfg.rare_mass))
+                self.support[k] = self.cfg.rare_frac * float(d[min(at, len(d) - 1)])
             self.shadow[k] = (self._lab_small == k + 1, roi, s)
         return labels
 
@@ -543,6 +555,13 @@ class AppearanceSegmenter:
         ratio = like / (like + p_bg + 1e-12)  # each part against the background
         post = like / (like.sum(axis=0) + p_bg + 1e-12)  # each part against everything
         ratio[like < c.min_support] = 0.0  # colours no part has shown are not part colours
+        if c.rare_frac > 0 and self.support:
+            # ... nor colours far rarer in its prompt-time model than the part's own: what
+            # its adapted model took in from a neighbour of a close colour (a hand holding a
+            # plush) never becomes its colour
+            for i, k in enumerate(parts):
+                if k in self.support:
+                    ratio[i][self.fg0[k][idx] < self.support[k]] = 0.0
         best = ratio.max(axis=0)
         limit: dict[int, np.ndarray] = {}  # part -> (h, w) bool: where its box allows it
         plausible = post >= c.rival_frac * post.max(axis=0)  # (K, h, w): no other part is much

@@ -201,3 +201,28 @@ def test_same_coloured_parts_moving_apart_keep_their_own_motion() -> None:
             labels = seg.update(img, {})
         results.append(min(iou(labels == k + 1, truth == k + 1) for k in range(2)))
     assert results[1] > 0.85 > results[0]
+
+
+def test_a_colour_the_part_only_learnt_later_does_not_join_it() -> None:
+    # a skin-coloured patch touches the part (a hand holding it); the part's adapted colour
+    # model has taken in some of the patch's colour (as a slow leak teaches it): colours far
+    # rarer in its prompt-time model than its own stay out
+    from capture.segmentation.appearance import _colour_index, _histogram
+
+    rects = [(200, 150, 150, 120, (40, 60, 200), (0.0, 0.0))]
+    scene = MovingRects(rects, occluder=(340, 170, 80, 60, (0.0, 0.0)))
+    img, truth = scene.frame(0)
+    patch = np.zeros(truth.shape, bool)
+    patch[170:230, 350:420] = True
+    leaks = []
+    for rare_frac in (0.0, 0.5):
+        seg = AppearanceSegmenter(AppearanceConfig(rare_frac=rare_frac))
+        labels = seg.prompt(img, {0: np.array([scene.centre(0)])})
+        assert (labels[patch] == 1).mean() < 0.05  # the prompt keeps it out
+        seg.fg[0] = 0.6 * seg.fg0[0] + 0.4 * _histogram(_colour_index(img), patch)
+        for _ in range(15):
+            labels = seg.update(img, {})
+        leaks.append(float((labels[patch] == 1).mean()))
+        if rare_frac:
+            assert iou(labels == 1, truth == 1) > 0.9
+    assert leaks[1] < 0.05 < 0.5 < leaks[0]
