@@ -54,6 +54,8 @@ COMMANDS: tuple[Command, ...] = (
     Command(("capture", "show"), "draw masks, tracks and boxes on a video", "capture.show"),
     Command(("bench", "latency"), "end-to-end latency of the live graph", "bench.latency"),
     Command(("bench", "offline"), "offline throughput on a 10 s clip", "bench.offline"),
+    Command(("bench", "cpu"), "CPU time per second of video of each stage on the way to the "
+            "skeleton, against the machine's cores", "bench.cpu_budget"),
     Command(("bench", "generator"), "generator time and quality per step count",
             "bench.generator"),
     Command(("bench", "streaming"), "streaming sampler seams and latency per hop/history",
