@@ -44,6 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mono", action="store_true", help="no depth: the monocular pipeline")
     p.add_argument("--model-dir", default=None,
                    help="generator folder (default models/weights/generator)")
+    p.add_argument("--cv-threads", type=int, default=1,
+                   help="OpenCV threads (default 1, as the live stages run; the machine's "
+                   "core count shows what a per-process pool costs)")
     p.add_argument("--json", metavar="OUT", default=None, help="write the figures as JSON")
 
 
@@ -62,7 +65,8 @@ def _row(samples: list[float], per_s: float) -> dict[str, float]:
             if len(v) else float("nan"), "n": int(len(v))}
 
 
-def measure(frames: int, depth: bool = True, model_dir: str | None = None) -> dict[str, Any]:
+def measure(frames: int, depth: bool = True, model_dir: str | None = None,
+            cv_threads: int = 1) -> dict[str, Any]:
     """The figures (module docstring) as a dict; generator rows are absent (with the reason
     under ``generator_unavailable``) when no generator model can be loaded."""
     import cv2
@@ -73,7 +77,7 @@ def measure(frames: int, depth: bool = True, model_dir: str | None = None) -> di
     from rt.sources import synthetic_scene
     from rt.stages.convert import estimate_to_boxes
 
-    cv2.setNumThreads(1)  # as every stage runs (rt.procs)
+    cv2.setNumThreads(cv_threads)  # 1: as every stage runs (rt.procs)
     scene = synthetic_scene({"source": "synthetic"})
     fps = float(scene.fps)
     renders, grabbed = [], []
@@ -82,7 +86,7 @@ def measure(frames: int, depth: bool = True, model_dir: str | None = None) -> di
         renders.append(ms)
         grabbed.append(f)
     out: dict[str, Any] = {"frames": frames, "camera_fps": fps, "depth": depth,
-                           "cores_available": os.cpu_count()}
+                           "cv_threads": cv_threads, "cores_available": os.cpu_count()}
     out["render"] = _row(renders[1:], fps)
     keep = live_frames([f.capture_ns for f in grabbed])
     rows: dict[str, list[float]] = {}
@@ -146,11 +150,12 @@ def run(args: argparse.Namespace) -> int:
     if args.frames < 10:
         print("bench cpu: --frames must be at least 10", file=sys.stderr)
         return 2
-    r = measure(args.frames, depth=not args.mono, model_dir=args.model_dir)
+    r = measure(args.frames, depth=not args.mono, model_dir=args.model_dir,
+                cv_threads=args.cv_threads)
     names = [k for k in ("render", "track_every_frame", "track_live", "resample", "generator")
              if k in r]
     print(f"CPU time per call (process_time), synthetic scene {'RGB-D' if r['depth'] else 'mono'}"
-          f", {r['frames']} frames:")
+          f", {r['frames']} frames, {r['cv_threads']} OpenCV thread(s):")
     for k in names:
         x = r[k]
         print(f"  {k:18s} median {x['median_ms']:6.1f} ms  p95 {x['p95_ms']:6.1f} ms  x "
