@@ -4,9 +4,16 @@ Per frame, on a downscaled copy (long side ``work_side`` px):
 
 1. the previous labels are warped into this frame by dense DIS optical flow (backward flow, so
    every pixel of this frame looks up where it came from), then a 3x3 majority vote removes
-   single-pixel label noise;
+   single-pixel label noise; then each part's own motion checks them (``part_motion``): an
+   affine map fitted by RANSAC to the flow inside the part's warped interior moves its
+   previous mask, and a pixel the flow gave to a part whose motion does not bring it there
+   bled over from a neighbour (a dense flow smooths across the border of two parts): it goes
+   to the one part whose motion does bring it there, else to the refinement below;
 2. each part's colour model (a smoothed 3D Lab histogram, seeded at the clicks) and a background
-   model give a per-pixel likelihood ratio;
+   model give a per-pixel likelihood ratio; a colour far rarer in the part's *prompt-time*
+   model than the colours it was clicked on (``rare_frac``) is not the part, whatever its
+   adapted model has learnt (a hand holding a plush, of a close colour, would otherwise be
+   learnt into it pixel by pixel);
 3. markers: the eroded warped mask of each part where its colour agrees, plus the tracked points
    ("hints"); background wherever the pixel is far from every warped part or its colour is much
    likelier background (a hand passing in front is cut out rather than absorbed);
@@ -21,7 +28,10 @@ Per frame, on a downscaled copy (long side ``work_side`` px):
 6. a part that nearly vanished while a neighbour swelled past its prompt-time area was
    swallowed by it (a limb swinging faster than the flow follows): it takes back the
    neighbour's pixels where its *shadow* -- its last well-visible mask, carried on by the flow
-   -- lies.
+   -- lies; a part shrunk below ``lost_area`` of its prompt-time area (hidden behind another
+   part, or out of view) re-seeds from blobs of its colour near where its box last projected,
+   where the colour is clearly likelier for it than for the part the flow gave them to
+   (``reseed``: parts of one colour never pass that test).
 
 Colour models adapt slowly (background fast, parts slow) so that lighting drift and a new
 occluder's colour are learnt. A part whose mask vanished is looked for again around where it
