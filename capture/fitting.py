@@ -17,6 +17,16 @@ good). Per frame the pipeline calls :meth:`PartFitter.measure` for each part:
 to the old pose (orientation carries on): for a part that shows much more of itself than when
 its box was made, and for a lost part seen well again.
 
+Monocular, a part whose outline is mostly its own (``outline_min_own`` of it not along another
+part or the image border) starts from the box that best explains its mask's outline
+(:func:`capture.silhouette.outline_box_hypotheses`: orientation and extents, at the depth where
+the mask's centroid ray meets the object's mid-plane, upright prior) and is then held on its
+outline each frame by the silhouette lock (:func:`capture.silhouette.refine_silhouette`,
+started from the PnP pose; no lock while an unlabelled occluder cuts the mask). Other parts
+(a puppet's touching parts hide each other's edges) start from the mask's 2D footprint on the
+mid-plane, and PnP alone moves them. Optionally (``redetect_every``) the outline search runs
+again now and then and replaces a box it explains clearly better.
+
 Monocular, the anchors start on a shape prior (:mod:`capture.lifting`, the relief guess) and
 become the part's *structure* (:mod:`capture.sfm`): each frame's PnP pose and tracks are offered
 to the part's keyframes; once per frame, one part with a new keyframe gets a bundle adjustment

@@ -16,6 +16,13 @@ outline fixes orientation and depth against drift, the tracks fix the slide alon
 ``extent=True`` the three half extents are refined as well (log-scale steps, with a prior
 that holds them near their current values: an extent is only learnt slowly, over many views).
 
+The starting pose (:func:`outline_box_hypotheses`) needs no previous pose: under weak
+perspective a box's outline is a zonotope whose support function is linear in its centre and
+half extents, so every orientation of a grid over one cell of SO(3) modulo the box's symmetries
+gets a least-squares fit at once; the best distinct ones are refined in perspective and ranked
+with an upright prior. :class:`CoverMap` makes a box pay for projecting over background (where
+the outline left out along a neighbour cannot hold it).
+
 Frames: camera OpenCV (+X right, +Y down, +Z forward, metres); pixels (x, y) of the full
 image; ``camera_from_part`` (4, 4) as in :mod:`models.geometry`.
 """
