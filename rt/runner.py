@@ -82,6 +82,7 @@ class StageSpec:
     parent_pid: int | None = None  # exit when this process is gone
     report_s: float = 0.5
     hwm: int = 64  # see rt.transport.DEFAULT_HWM
+    out_hwm: dict[str, int] = field(default_factory=dict)  # output stream -> its own HWM
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -222,7 +223,7 @@ class StageProcess:
         for stream, ep in spec.outputs.items():
             self.outlets[stream] = Outlet(stream, open_socket(
                 self.ctx, zmq.PUB, ep, bind=True, curve=self.curve,
-                allow_remote=spec.allow_remote, hwm=spec.hwm))
+                allow_remote=spec.allow_remote, hwm=int(spec.out_hwm.get(stream, spec.hwm))))
         for stream, ep in spec.inputs.items():
             self.inlets[stream] = Inlet(stream, open_socket(
                 self.ctx, zmq.SUB, ep, bind=False, curve=self.curve, hwm=spec.hwm),

@@ -41,7 +41,15 @@ from rt.latency import LatencyReport, Series
 from rt.messages import ControlMessage, DataMessage
 from rt.procs import spawn_stage, stop_all
 from rt.runner import EXIT_CANNOT_START, StageSpec, decode_report
-from rt.transport import CurveKeys, Inlet, check_bind, ipc_endpoint, open_socket, tcp_endpoint
+from rt.transport import (
+    LATEST_HWM,
+    CurveKeys,
+    Inlet,
+    check_bind,
+    ipc_endpoint,
+    open_socket,
+    tcp_endpoint,
+)
 
 TICK_MS = 20
 BACKOFF_S = (0.0, 0.5, 1.0, 2.0, 5.0)
@@ -156,7 +164,18 @@ class Supervisor:
             control=self.endpoints["_control"], stats=self.endpoints["_stats"],
             curve=self.curve.to_dict() if self.curve else None,
             allow_remote=self.cfg.allow_remote, state=child.snapshot,
-            parent_pid=None if child.cfg.remote else os.getpid())
+            parent_pid=None if child.cfg.remote else os.getpid(),
+            out_hwm={s: LATEST_HWM for s in cls.OUTPUTS if self._latest_only(s)})
+
+    def _latest_only(self, stream: str) -> bool:
+        """Is ``stream`` read newest-wins by every stage that reads it (and not observed by
+        this supervisor, which counts every message)? Its publisher then queues only
+        :data:`rt.transport.LATEST_HWM` messages per consumer."""
+        if stream in self.cfg.observe or stream not in self.endpoints:
+            return False
+        policies = [self.children[n].cfg.worker_class().INPUTS[stream].policy
+                    for n, streams in self.inputs.items() if stream in streams]
+        return bool(policies) and all(p == "latest" for p in policies)
 
     # ------------------------------------------------------------------ start / stop
 

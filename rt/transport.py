@@ -39,6 +39,14 @@ log = logging.getLogger(__name__)
 #: at 30 fps: a few frames); `latest` inputs then discard the stale ones and count them. 64
 #: bounds the memory (64 x 0.9 MB per 640x480 video input) of a stage stuck for ~2 s.
 DEFAULT_HWM = 64
+#: ... except a stream every consumer reads newest-wins (``latest``; the camera's video): its
+#: publisher queues at most this many per consumer. A consumer starved of CPU (a saturated
+#: machine) drains its input more slowly than 30 large frames a second arrive, and then the
+#: 64 frames queued at the sender are all it ever finds: measured at 1280x720, 60 fps on 2
+#: cores under load 11, glass-to-boxes p50 6.9 s / max 15 s at 64 against 1.4 / 1.9 s at 4.
+#: At 4 a stale frame is at most 4 frames old when it is read; newer ones are dropped at the
+#: sender meanwhile, which newest-wins would have dropped anyway.
+LATEST_HWM = 4
 #: Most messages one drain reads before handing over, so a flooding peer cannot starve the
 #: other inputs of a stage (the rest are read on the next turn).
 MAX_DRAIN = 256

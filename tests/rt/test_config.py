@@ -88,3 +88,26 @@ def test_the_standard_track_stage_resamples_unless_a_config_brings_a_box_stage(t
     track = cfg.stage("track")
     assert track.kind == "track" and "fps" not in track.params
     assert cfg.wiring()[0]["boxes"] == "box"
+
+
+def test_a_stream_every_consumer_reads_newest_wins_gets_a_short_sender_queue(tmp_path) -> None:
+    from rt.graph import standard_stages
+    from rt.runner import StageSpec
+    from rt.supervisor import Supervisor, _Child
+    from rt.transport import LATEST_HWM
+
+    stages = standard_stages({"source": "synthetic"}, camera=None, part_names=["a"],
+                             generator=True, record={"root": str(tmp_path), "name": "n",
+                                                     "session": "s"})
+    sup = Supervisor(GraphConfig(stages=stages, run_dir=str(tmp_path / "run")))
+    sup._plan()
+    for s in sup.cfg.stages:
+        sup.children[s.name] = _Child(s, s.worker_class().SOURCE)
+    specs = {n: sup.spec_for(n) for n in sup.children}
+    # video: the track stage and the recorder both read it newest-wins; boxes_cam is read in
+    # order by the recorder and observed by the supervisor: the default queue
+    assert specs["capture"].out_hwm == {"video": LATEST_HWM}
+    assert "boxes_cam" not in specs["track"].out_hwm and "boxes" not in specs["track"].out_hwm
+    assert specs["generator"].out_hwm == {}
+    again = StageSpec.from_json(specs["capture"].to_json())
+    assert again.out_hwm == {"video": LATEST_HWM}
