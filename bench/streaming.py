@@ -55,6 +55,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--smooth", type=float, nargs="+", default=None,
                    help="causal smoothing weights to measure (default: the runtime's)")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime CPU threads")
+    p.add_argument("--no-sides", action="store_true",
+                   help="do not name the puppet's left and right boxes (the runtime knows them "
+                        "from part names such as arm_l)")
+    p.add_argument("--native-heading", action="store_true",
+                   help="keep each take's own heading (default: each clip turned by its own "
+                        "fixed random yaw)")
     p.add_argument("--json", default=None, help="write the rows here (and a PNG beside it)")
 
 
@@ -73,10 +79,15 @@ def seam_jerk(positions: np.ndarray, hop: int, fps: float = FPS) -> tuple[float,
     return seam, within
 
 
-def load_clips(data: str | Path, n: int, frames: int) -> list[np.ndarray]:
+def load_clips(data: str | Path, n: int, frames: int,
+               native_heading: bool = False) -> list[np.ndarray]:
     """Positions (frames, 22, 3) of ``n`` evenly spaced non-mirrored val clips at least
-    ``frames`` long, each shifted so its first root is above the origin."""
+    ``frames`` long, each shifted so its first root is above the origin and, unless
+    ``native_heading``, turned by its own fixed yaw (:func:`distill.evaluate.eval_yaws`:
+    puppets face anywhere, every mocap take starts facing the same way)."""
     from distill.dataset import load_dataset
+    from distill.evaluate import eval_yaws
+    from models.motion_repr import yaw_matrix
     from models.skeleton import CANONICAL
 
     ds = load_dataset(data, "val")
@@ -85,10 +96,14 @@ def load_clips(data: str | Path, n: int, frames: int) -> list[np.ndarray]:
     if len(cand) > n:  # evenly spaced: the val split is sorted by motion type
         cand = [cand[j] for j in np.linspace(0, len(cand) - 1, n).round().astype(int)]
     out = []
-    for i in cand:
+    for i, yaw in zip(cand, eval_yaws(len(cand)), strict=True):
         root = ds.root_translation(i)
         r = root[:frames] - np.array([root[0, 0], 0.0, root[0, 2]])
-        out.append(CANONICAL.fk(ds.rotations(i)[:frames], r)[0])
+        q = ds.rotations(i)[:frames].copy()
+        if not native_heading:
+            turn = yaw_matrix(yaw)
+            r, q[:, 0] = r @ turn.T, turn @ q[:, 0]
+        out.append(CANONICAL.fk(q, r)[0])
     if not out:
         raise ValueError(f"{data}: no val clip has {frames} frames")
     return out
@@ -128,17 +143,19 @@ def whole_window_jerk(gen, boxes: list[np.ndarray], window: int = 40) -> float: 
     vw = np.ones(cw.shape[:3], bool)
     text = np.zeros((len(cw), 384), np.float32)
     pos = generate(gen.den, gen.norm, cw, vw, text, gen.cfg.steps, gen.cfg.sampler,
-                   gen.cfg.guidance, np.random.default_rng(0), gen.heading)
+                   gen.cfg.guidance, np.random.default_rng(0), gen.heading,
+                   sides=None if gen.sides is None else gen.sides[: cw.shape[2]])
     return float(np.mean([jitter(p) for p in pos]))
 
 
 def run(args: argparse.Namespace) -> int:
+    from distill.evaluate import grouping_sides
     from distill.proxy_boxes import fit_boxes
     from models.guidance import coverage
     from models.inference import StreamingGenerator
     from models.metrics import jitter, mpjpe
 
-    clips = load_clips(args.data, args.clips, args.frames)
+    clips = load_clips(args.data, args.clips, args.frames, args.native_heading)
     boxes = [fit_boxes(p, "puppet") for p in clips]
     valid = [np.ones(b.shape[:2], bool) for b in boxes]
     base = StreamingGenerator.load(args.model, threads=args.threads)
@@ -159,6 +176,8 @@ def run(args: argparse.Namespace) -> int:
                    "guidance": not args.no_guidance, "smooth": smooth, "context": context}
             gen = StreamingGenerator(base.den, base.norm, dataclasses.replace(base.cfg, **cfg),
                                      heading=base.heading)
+            if not args.no_sides:  # the puppet's arms and legs named left and right
+                gen.set_sides(grouping_sides("puppet"))
             if ref is None:
                 ref = whole_window_jerk(gen, boxes)
             lat, seams, withins, cov, err, jit, jit_gt = [], [], [], [], [], [], []

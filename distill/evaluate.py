@@ -46,6 +46,7 @@ from models.motion_repr import (
     WindowFrame,
     features_to_motion,
     motion_to_features,
+    yaw_matrix,
 )
 from models.skeleton import CANONICAL, REST_PELVIS_HEIGHT
 
@@ -80,6 +81,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window", type=int, default=40, help="frames per window (20 fps)")
     p.add_argument("--windows-per-clip", type=int, default=1, help="windows taken per val clip")
     p.add_argument("--max-windows", type=int, default=96, help="cap on windows in total")
+    p.add_argument("--native-heading", action="store_true",
+                   help="keep each take's own heading (default: every window turned by its "
+                        "own fixed random yaw, as puppets face anywhere)")
+    p.add_argument("--no-sides", action="store_true",
+                   help="do not tell the generator which boxes are left and right parts (the "
+                        "runtime knows them from part names such as arm_l)")
     p.add_argument("--foot-lock", action="store_true",
                    help="with --steps/--sampler: pass the generated windows through the "
                         "runtime's foot lock (models.footlock); runtime mode follows the "
@@ -102,10 +109,16 @@ class EvalWindows:
 
 
 def load_windows(data: str | Path, window: int, per_clip: int, max_windows: int,
-                 holdout: str | None = None) -> EvalWindows:
+                 holdout: str | None = None, native_heading: bool = False) -> EvalWindows:
     """The first ``per_clip`` windows of non-mirrored val clips (or, with ``holdout``, of the
     clips of that source in either split), up to ``max_windows``; when there are more clips
-    than that, evenly spaced ones (the val split is sorted by motion type)."""
+    than that, evenly spaced ones (the val split is sorted by motion type).
+
+    Each window is turned about +Y by its own yaw (:func:`eval_yaws`), because a puppet in
+    front of a camera can face anywhere while every take of a mocap set starts facing the same
+    way: a model that learnt that habit would otherwise score as if it read heading from the
+    boxes (session 4: the ControlNet teacher, 12.3 cm at the takes' own heading, 19.1 cm turned
+    by 90 degrees, 22.2 cm by 180). ``native_heading`` keeps the takes' own heading."""
     from distill.dataset import load_dataset
     from models.skeleton import foot_contacts
     from models.text_encoder import TextEncoder
@@ -123,6 +136,7 @@ def load_windows(data: str | Path, window: int, per_clip: int, max_windows: int,
     n_clips = max(1, max_windows // max(per_clip, 1))
     if len(items) > n_clips:  # evenly spaced over the clips: every motion type, not the first
         items = [items[i] for i in np.linspace(0, len(items) - 1, n_clips).round().astype(int)]
+    yaws = eval_yaws(len(items) * per_clip)
     for ds, i, meta in items:
         root, rot = ds.root_translation(i), ds.rotations(i)
         for w in range(per_clip):
@@ -132,8 +146,12 @@ def load_windows(data: str | Path, window: int, per_clip: int, max_windows: int,
             r = root[s:s + window].copy()
             shift = np.array([r[0, 0], 0.0, r[0, 2]])
             r -= shift
-            pos = CANONICAL.fk(rot[s:s + window], r)[0]
-            feats.append(motion_to_features(r, rot[s:s + window], foot_contacts(pos, 20.0)))
+            q = rot[s:s + window].copy()
+            if not native_heading:  # about the window's first root position
+                turn = yaw_matrix(yaws[len(feats)])
+                r, q[:, 0] = r @ turn.T, turn @ q[:, 0]
+            pos = CANONICAL.fk(q, r)[0]
+            feats.append(motion_to_features(r, q, foot_contacts(pos, 20.0)))
             poss.append(pos)
             texts.append(enc.encode([meta.get("text", "")])[0])
             names.append(f"{meta['name']}@{s}")
@@ -141,6 +159,12 @@ def load_windows(data: str | Path, window: int, per_clip: int, max_windows: int,
         raise ValueError(f"{data}: no {'clip of ' + holdout if holdout else 'val clip'} is "
                          f"{window} frames long")
     return EvalWindows(np.stack(feats), np.stack(poss), np.stack(texts), names)
+
+
+def eval_yaws(n: int, seed: int = 2026) -> np.ndarray:
+    """(n,) yaws (radians) the eval windows (and ``bench streaming``'s clips) are turned by:
+    uniform over the circle, the same every run."""
+    return np.random.default_rng(seed).uniform(-np.pi, np.pi, n)
 
 
 def torch_denoiser(model_dir: Path) -> Denoiser:
@@ -166,17 +190,26 @@ def onnx_denoiser(path: Path) -> Denoiser:
 def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.ndarray,
              text: np.ndarray, steps: int, sampler: str, guidance: bool,
              rng: np.random.Generator, heading: bool = False,
-             foot_lock: bool = False) -> np.ndarray:
+             foot_lock: bool = False, sides: np.ndarray | None = None) -> np.ndarray:
     """Sample windows from noise. corners (N, T, K, 8, 3), valid (N, T, K), text (N, 384) ->
     positions (N, T, 22, 3), in the frame of the corners. Each window is sampled in its boxes'
     window frame (:class:`models.motion_repr.WindowFrame`, turned to the boxes' heading for
-    ``heading`` models), as the runtime does."""
+    ``heading`` models), as the runtime does; with ``sides`` (K,) naming a left or right box,
+    heading models sample both facings and keep the one the sides agree with
+    (:mod:`models.sides`), as the runtime does with named parts."""
+    from models.sides import has_sides, side_agreement
+
     n, t = corners.shape[:2]
     frames = [WindowFrame.from_boxes(corners[i], valid[i], heading) for i in range(n)]
+    two = heading and has_sides(sides, valid)
+    if two:  # both facings in one batch: the frames, then the same frames turned by pi
+        frames += [wf.flipped() for wf in frames]
+        corners, valid, text = (np.concatenate([a, a]) for a in (corners, valid, text))
+    m = len(frames)
     corners = np.stack([wf.corners_to_window(c, v)
                         for wf, c, v in zip(frames, corners, valid, strict=True)])
-    hist = np.zeros((n, t, MOTION_DIM), np.float32)
-    mask = np.zeros((n, t), np.float32)
+    hist = np.zeros((m, t, MOTION_DIM), np.float32)
+    mask = np.zeros((m, t), np.float32)
     keep = (np.linalg.norm(text, axis=1) > 0).astype(np.float32)
     cfg = GuidanceConfig()
 
@@ -192,22 +225,44 @@ def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.nda
             return x0
         feats = norm.denormalize(x0)
         out = np.empty_like(feats)
-        for i in range(n):
+        for i in range(m):
             root, rot, contact = features_to_motion(feats[i])
             root, rot = guide_motion(root, rot, corners[i], valid[i], cfg)
             out[i] = motion_to_features(root, rot, contact)
         return norm.normalize(out)
 
     loop = sample_consistency if sampler == "consistency" else sample_ddim
-    z = loop(denoise, (n, t, MOTION_DIM), steps, rng, guide if guidance else None)
+    z = loop(denoise, (m, t, MOTION_DIM), steps, rng, guide if guidance else None)
     root, rot, planted = features_to_motion(norm.denormalize(z))
+    pos = CANONICAL.fk(rot, root)[0]  # (M, T, 22, 3) window frames
+    pick = np.arange(n)
+    if two:  # per window, the facing whose left side holds the left boxes
+        pick += n * np.array([side_agreement(pos[i + n], corners[i + n], valid[i + n], sides)
+                              > side_agreement(pos[i], corners[i], valid[i], sides)
+                              for i in range(n)])
+    root, rot, planted, pos = root[pick], rot[pick], planted[pick], pos[pick]
     if foot_lock:  # frame by frame, as the runtime filters its stream
         from models.footlock import FootLock
 
         rot = np.stack([FootLock().run(r, q, c) for r, q, c in zip(root, rot, planted,
                                                                     strict=True)])
-    pos = CANONICAL.fk(rot, root)[0]  # (N, T, 22, 3) window frames
-    return np.stack([wf.points_to_world(p) for wf, p in zip(frames, pos, strict=True)])
+        pos = CANONICAL.fk(rot, root)[0]
+    return np.stack([frames[j].points_to_world(p) for j, p in zip(pick, pos, strict=True)])
+
+
+def grouping_sides(grouping: str) -> np.ndarray:
+    """(K,) sides (:mod:`models.sides`) of a proxy-box grouping's boxes: a box of left-only
+    parts (``l_*``) is left, right-only right, others unknown - what the part names of a
+    puppet clicked that way would say."""
+    from distill.proxy_boxes import GROUPINGS
+    from models.sides import LEFT, RIGHT, UNKNOWN
+
+    def side(parts: tuple[str, ...]) -> int:
+        if all(p.startswith("l_") for p in parts):
+            return LEFT
+        return RIGHT if all(p.startswith("r_") for p in parts) else UNKNOWN
+
+    return np.array([side(b) for b in GROUPINGS[grouping]], dtype=np.int8)
 
 
 def baseline(corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -224,11 +279,14 @@ def baseline(corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
 def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, boxes: list[int],
              steps: int, sampler: str, seed: int, method: str = "teacher",
              guidance: tuple[bool, ...] = (False, True), retrieval=None,  # noqa: ANN001
-             heading: bool = False, foot_lock: bool = False) -> tuple[list[dict], dict]:
+             heading: bool = False, foot_lock: bool = False,
+             use_sides: bool = True) -> tuple[list[dict], dict]:
     """Rows of figures (one per method, box count, guidance) and the generated positions.
     ``retrieval``: a :class:`distill.retrieval.RetrievalBaseline` for the retrieval rows;
     ``heading``: the model works in the heading-turned window frame; ``foot_lock``: the
-    generated windows go through :class:`models.footlock.FootLock` (as the runtime's do)."""
+    generated windows go through :class:`models.footlock.FootLock` (as the runtime's do);
+    ``use_sides``: the generator knows which boxes are left and right parts, as the runtime
+    does from the part names a user clicks (:func:`grouping_sides`)."""
     from distill.proxy_boxes import fit_boxes
 
     rows, generated = [], {}
@@ -246,7 +304,8 @@ def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, bo
             for g in guidance:
                 t0 = time.perf_counter()
                 pos = generate(den, norm, corners, valid, win.text, steps, sampler, g,
-                               np.random.default_rng(seed), heading, foot_lock)
+                               np.random.default_rng(seed), heading, foot_lock,
+                               grouping_sides(BOX_SETS[k]) if use_sides else None)
                 runs.append((method, g, pos, time.perf_counter() - t0))
         for name, g, pos, secs in runs:
             per = [motion_metrics(pos[i], win.positions[i], corners[i], valid[i])
@@ -311,7 +370,7 @@ def retrieval_database(data: str | Path, window: int, holdout: str | None):  # n
 def run(args: argparse.Namespace) -> int:
     t0 = time.time()
     win = load_windows(args.data, args.window, args.windows_per_clip, args.max_windows,
-                       args.holdout)
+                       args.holdout, args.native_heading)
     den, norm, backend, model_dir = resolve_model(args.model, args.backend)
     runtime = args.steps is None and args.sampler is None
     if runtime:
@@ -328,7 +387,8 @@ def run(args: argparse.Namespace) -> int:
     from models.inference import model_heading
 
     rows, generated = evaluate(den, norm, win, args.boxes, steps, sampler, args.seed, method,
-                               guidance, retr, model_heading(model_dir), foot_lock)
+                               guidance, retr, model_heading(model_dir), foot_lock,
+                               not args.no_sides)
     print_table(rows)
     print(f"eval took {time.time() - t0:.0f} s")
     if args.json:

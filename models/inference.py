@@ -37,8 +37,10 @@ from models.motion_repr import (
     Normalizer,
     WindowFrame,
     features_to_motion,
+    features_to_positions,
     motion_to_features,
 )
+from models.sides import has_sides, side_agreement
 from models.skeleton import CANONICAL, NUM_JOINTS
 
 log = logging.getLogger(__name__)
@@ -253,6 +255,7 @@ class StreamingGenerator:
         cfg = cfg or StreamingConfig()
         self.heading = heading  # the model's window frame is turned to the boxes' heading
         self.foot_lock = FootLock()
+        self.sides: np.ndarray | None = None  # (K,) models.sides of the box slots
         self.den = denoiser
         self.norm = normalizer
         self.cfg = cfg
@@ -282,6 +285,16 @@ class StreamingGenerator:
         kw.setdefault("heading", model_heading(d))
         return StreamingGenerator(OnnxDenoiser(d / "generator.onnx", threads=threads),
                                   load_normalizer(d / "normalizer.npz"), cfg, **kw)
+
+    def set_sides(self, sides: np.ndarray | None) -> None:
+        """Which box slots are left (+1) and right (-1) parts (0 unknown; :mod:`models.sides`),
+        e.g. from the part names; None: unknown."""
+        if sides is None:
+            self.sides = None
+            return
+        s = np.zeros(MAX_BOXES, np.int8)
+        s[: min(len(sides), MAX_BOXES)] = np.asarray(sides, np.int8)[:MAX_BOXES]
+        self.sides = s
 
     def set_text(self, embedding: np.ndarray | None) -> None:
         self.text = np.zeros(384, np.float32) if embedding is None else embedding
@@ -372,14 +385,19 @@ class StreamingGenerator:
         # training, never at the generated root: a root that followed its own past would drift
         wf = WindowFrame.from_boxes(corners, valid, self.heading,
                                     hist[-1, [0, 2]] if h else None)
-        history = np.zeros((1, t, MOTION_DIM), np.float32)
-        history[0, :h] = self.norm.normalize(wf.features_to_window(hist)) if h else 0.0
-        hist_mask = np.zeros((1, t), np.float32)
-        hist_mask[0, :h] = 1.0
-        c_local = wf.corners_to_window(corners, valid)[None]
-        v = valid[None]
-        text = self.text[None].astype(np.float32)
-        keep = np.array([float(np.linalg.norm(self.text) > 0)], np.float32)
+        # both facings (one batch of two) when named left/right parts can tell them apart and
+        # no history fixes the facing already (models.sides)
+        frames = [wf, wf.flipped()] if (self.heading and not h and has_sides(
+            self.sides, valid)) else [wf]
+        b = len(frames)
+        history = np.zeros((b, t, MOTION_DIM), np.float32)
+        history[:, :h] = self.norm.normalize(wf.features_to_window(hist)) if h else 0.0
+        hist_mask = np.zeros((b, t), np.float32)
+        hist_mask[:, :h] = 1.0
+        c_local = np.stack([f.corners_to_window(corners, valid) for f in frames])
+        v = np.repeat(valid[None], b, axis=0)
+        text = np.repeat(self.text[None].astype(np.float32), b, axis=0)
+        keep = np.full(b, float(np.linalg.norm(self.text) > 0), np.float32)
 
         def denoise(x_t: np.ndarray, tt: np.ndarray) -> np.ndarray:
             x0 = self.den(x_t, tt, history, hist_mask, text, keep, c_local, v)
@@ -387,13 +405,20 @@ class StreamingGenerator:
             return x0
 
         noises = np.stack(list(self.noise)[-t:], axis=1)[:, None]  # (steps, 1, T, D)
+        noises = np.repeat(noises, b, axis=1)  # the same noise for both facings
         if self.cfg.sampler == "consistency":
-            z = sample_consistency(denoise, (1, t, MOTION_DIM), self.cfg.steps, self.rng,
+            z = sample_consistency(denoise, (b, t, MOTION_DIM), self.cfg.steps, self.rng,
                                    noises=noises)
         else:
-            z = sample_ddim(denoise, (1, t, MOTION_DIM), self.cfg.steps, self.rng,
+            z = sample_ddim(denoise, (b, t, MOTION_DIM), self.cfg.steps, self.rng,
                             x_init=noises[0])
-        feats = self.norm.denormalize(z[0])  # (T, 139) window frame
+        pick = 0
+        if b == 2:
+            pos2 = features_to_positions(self.norm.denormalize(z))  # (2, T, 22, 3)
+            pick = int(side_agreement(pos2[1], c_local[1], valid, self.sides)
+                       > side_agreement(pos2[0], c_local[0], valid, self.sides))
+        wf, c_local, v = frames[pick], c_local[pick:pick + 1], v[:1]
+        feats = self.norm.denormalize(z[pick])  # (T, 139) window frame
         if not np.isfinite(feats).all():  # before guidance: its SVDs do not take NaN
             return self._drop_window()
         root, rot, contacts = features_to_motion(feats)

@@ -102,6 +102,10 @@ class WindowFrame:
         return WindowFrame(np.array([a[0], 0.0, a[1]]),
                            box_heading(corners, valid) if heading else 0.0)
 
+    def flipped(self) -> WindowFrame:
+        """The same frame turned by pi: the body's other facing (:mod:`models.sides`)."""
+        return WindowFrame(self.shift, float(np.angle(np.exp(1j * (self.yaw + np.pi)))))
+
     @property
     def window_from_world(self) -> np.ndarray:
         """(3, 3) rotation part of world -> window."""

@@ -137,8 +137,8 @@ def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
         StageConfig("track", "track_boxes", track),
     ]
     if generator:
-        stages.append(StageConfig("generator", "generator",
-                                  {"model_dir": model_dir} if model_dir else {}))
+        stages.append(StageConfig("generator", "generator", {
+            "part_names": part_names, **({"model_dir": model_dir} if model_dir else {})}))
         stages.append(StageConfig("publish", "publish", {"bvh": bvh} if bvh else {}))
     if record is not None:
         # off the latency path: on a 2-core machine the recorder's JPEG encoding and writes

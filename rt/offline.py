@@ -66,8 +66,8 @@ def replay(frames: Iterable[VideoFrame], clicks: list[Click], *,
     box = BoxWorker()
     chain: list[tuple[str, Worker]] = [("track", track), ("box", box)]
     if generator:
-        chain.append(("generator", GeneratorWorker(**({"model_dir": model_dir}
-                                                      if model_dir else {}))))
+        chain.append(("generator", GeneratorWorker(part_names=part_names or [], **(
+            {"model_dir": model_dir} if model_dir else {}))))
     inputs = {"track": "video", "box": "boxes_cam", "generator": "boxes"}
     for name, w in chain:
         w.open(WorkerContext(name, dict(w.params), offline=True))

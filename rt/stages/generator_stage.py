@@ -31,7 +31,9 @@ times, then every 100th).
 
 Params: ``model_dir`` (default ``models/weights/generator``), ``factory`` (``module:attr``
 of a callable ``(model_dir) -> generator``; default ``models.inference:StreamingGenerator.load``),
-``max_age_ms`` (250).
+``max_age_ms`` (250), ``part_names`` (the clicked names, indexed by the box frames'
+``part_ids``: names such as ``arm_l`` / ``right leg`` tell the generator which boxes are left
+and right parts, ``gen.set_sides``, :mod:`models.sides`).
 """
 
 from __future__ import annotations
@@ -93,6 +95,14 @@ class GeneratorWorker(Worker):
         self.gen = None
         self.text_encoder = None
         self.max_age_ns = float(params.get("max_age_ms", 250.0)) * 1e6
+        # which parts are left and right (from names like arm_l): lets the generator pick
+        # the facing a puppet's sides say (models.sides); part_ids index these names
+        self.part_sides = None
+        if params.get("part_names"):
+            from models.sides import sides_of
+
+            self.part_sides = sides_of([str(n) for n in params["part_names"]])
+        self._sides_key: bytes | None = None
         self.recent: OrderedDict[tuple[int, int], tuple] = OrderedDict()
         self.steps: dict[str, list[float]] = {"window": [], "window_cpu": []}
         self.stats = {"dropped_stale": 0, "pushed": 0, "published": 0, "windows": 0,
@@ -139,12 +149,27 @@ class GeneratorWorker(Worker):
         while len(self.recent) > 64:
             self.recent.popitem(last=False)
         self.stats["pushed"] += 1
+        self._set_sides(msg.part_ids)
         if not self.ctx.offline and hasattr(self.gen, "flush"):
             # answered in tick(), together with any frame that arrived behind it
             return self._emit(self.gen.push(msg.frame_id, msg.capture_ns, msg.corners,
                                             msg.valid, generate=False))
         return self._timed(lambda: self.gen.push(msg.frame_id, msg.capture_ns, msg.corners,
                                                  msg.valid))
+
+    def _set_sides(self, part_ids: np.ndarray) -> None:
+        """Tell the generator the sides of this frame's box slots (when they change)."""
+        if self.part_sides is None or not hasattr(self.gen, "set_sides"):
+            return
+        key = np.asarray(part_ids, np.uint8).tobytes()
+        if key == self._sides_key:
+            return
+        self._sides_key = key
+        ids = np.asarray(part_ids, np.int64)
+        known = ids < len(self.part_sides)
+        sides = np.zeros(len(ids), np.int8)
+        sides[known] = self.part_sides[ids[known]]
+        self.gen.set_sides(sides)
 
     def tick(self) -> Iterable[Emit]:
         if self.gen is None or not hasattr(self.gen, "flush"):

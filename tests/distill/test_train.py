@@ -227,3 +227,30 @@ def test_eval_holdout_source(trained_direct: Path, tiny_dataset: Path, tmp_path:
                  "--steps", "1", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())
     assert {r["method"] for r in rows} == {"baseline", "teacher"}
+
+
+def test_eval_windows_face_every_way(tiny_dataset: Path) -> None:
+    """Eval windows are turned by fixed random yaws (puppets face anywhere): the same motion,
+    rigidly turned about +Y; --native-heading keeps the takes' own heading."""
+    from distill.evaluate import eval_yaws, load_windows
+    from models.motion_repr import yaw_matrix
+
+    native = load_windows(tiny_dataset, 24, 1, 8, native_heading=True)
+    turned = load_windows(tiny_dataset, 24, 1, 8)
+    again = load_windows(tiny_dataset, 24, 1, 8)
+    assert np.array_equal(turned.positions, again.positions)  # the same yaws every run
+    yaws = eval_yaws(len(native.names))
+    for i, yaw in enumerate(yaws):
+        r = yaw_matrix(yaw)
+        root0 = native.positions[i, :1, :1] * np.array([0.0, 1.0, 0.0])  # turned about it
+        expect = (native.positions[i] - root0) @ r.T + root0
+        assert np.allclose(turned.positions[i], expect, atol=1e-4)
+    assert not np.allclose(turned.positions, native.positions, atol=1e-2)
+
+
+def test_grouping_sides() -> None:
+    from distill.evaluate import grouping_sides
+
+    assert grouping_sides("puppet").tolist() == [0, 0, 1, -1, 1, -1]
+    assert grouping_sides("banana").tolist() == [0, 0, 1, -1]
+    assert grouping_sides("whole").tolist() == [0]

@@ -95,6 +95,10 @@ class EchoTestGenerator:
         self.pending: list[tuple[int, int, np.ndarray]] = []
         self.text: np.ndarray | None = None
         self.resets = 0
+        self.sides: list[np.ndarray] = []  # every set_sides call
+
+    def set_sides(self, sides: np.ndarray | None) -> None:
+        self.sides.append(sides)
 
     @classmethod
     def load(cls, model_dir: Any = None) -> EchoTestGenerator:

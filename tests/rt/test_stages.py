@@ -216,3 +216,22 @@ def test_record_stage_writes_a_readable_recording(tmp_path, scene) -> None:
     assert [r.stream for r in recs] == ["video", "boxes", "control"]
     bad = open_worker(RecordWorker(root=str(tmp_path), name="../escape"), "record")
     assert bad.counters()["refused"] == 1 and bad.writer is None
+
+
+def test_generator_stage_tells_the_generator_the_named_sides() -> None:
+    """Part names like arm_l / arm_r reach the generator as box-slot sides (models.sides),
+    by each box frame's part ids, once per change."""
+    w = GeneratorWorker(factory="tests.rt.doubles:EchoTestGenerator.load", max_age_ms=10_000,
+                        part_names=["head", "arm_l", "arm_r"])
+    w.open(WorkerContext("generator", dict(w.params), offline=True))
+    f = box_frame(0, k=3)
+    f = type(f)(frame_id=0, capture_ns=f.capture_ns, corners=f.corners,
+                part_ids=np.array([2, 0, 1], np.uint8), valid=f.valid, confidence=f.confidence)
+    list(w.process("boxes", f))
+    list(w.process("boxes", f))  # the same parts: not told again
+    assert len(w.gen.sides) == 1
+    assert w.gen.sides[0].tolist() == [-1, 0, 1]
+    plain = GeneratorWorker(factory="tests.rt.doubles:EchoTestGenerator.load")
+    plain.open(WorkerContext("generator", dict(plain.params), offline=True))
+    list(plain.process("boxes", box_frame(0, k=2)))
+    assert plain.gen.sides == []  # no names: nothing to tell
