@@ -279,7 +279,9 @@ class PartFitter:
                                       self.cfg.silhouette)
         if not hyps:
             return None
-        cam_from_part, half, _ = hyps[0]
+        cam_from_part, half, _, flat = hyps[0]
+        if flat:
+            return None  # the outline shows two of its axes only: it cannot tell the third
         return PartBox(self.world_from_camera @ cam_from_part, -half, half, self.cfg.boxes)
 
     def start(self, k: int, labels: np.ndarray, depth: np.ndarray | None,

@@ -30,6 +30,7 @@ image; ``camera_from_part`` (4, 4) as in :mod:`models.geometry`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -294,6 +295,18 @@ class OutlineInitConfig:
 _GRID_CACHE: dict[int, np.ndarray] = {}
 
 
+class OutlineBox(NamedTuple):
+    """A box that explains an outline: camera_from_part (4, 4) (the box centred on its
+    frame), half (3,) metres, score (:func:`outline_score`, px), and flat: the outline shows
+    only two of its axes (the third came out thinner than ``min_thickness`` x the middle half
+    extent and was set to that: its orientation about the view is a guess)."""
+
+    pose: np.ndarray
+    half: np.ndarray
+    score: float
+    flat: bool
+
+
 def symmetry_cell_grid(n: int) -> np.ndarray:
     """(~n, 3, 3) rotations spread evenly over one cell of SO(3) modulo the box's 24
     symmetries (:func:`models.geometry.box_symmetries`): of 24 n super-Fibonacci samples
@@ -370,7 +383,7 @@ def outline_box_hypotheses(k: np.ndarray, mask: np.ndarray, depth_m: float,
                            up_camera: np.ndarray, cfg: OutlineInitConfig,
                            others: np.ndarray | None = None,
                            lock: SilhouetteConfig | None = None
-                           ) -> list[tuple[np.ndarray, np.ndarray, float]]:
+                           ) -> list[OutlineBox]:
     """Box poses that explain a part's mask outline in one view, best first.
 
     Under weak perspective a box projects to a zonotope (the sum of its three axes' projected
@@ -385,8 +398,8 @@ def outline_box_hypotheses(k: np.ndarray, mask: np.ndarray, depth_m: float,
     image border are left out: the part may go on hidden there.
 
     k: (3, 3); mask: (H, W) bool; depth_m: camera Z of the part's centre (the scale an outline
-    cannot give); up_camera: (3,) world up in the camera frame. Returns
-    [(camera_from_part (4, 4), half (3,), score px)] (empty when the outline is too short).
+    cannot give); up_camera: (3,) world up in the camera frame. Returns :class:`OutlineBox`
+    es (empty when the outline is too short).
     """
     lock = lock or SilhouetteConfig()
     prep = _support(mask, others, cfg, lock)
@@ -418,7 +431,7 @@ def outline_box_hypotheses(k: np.ndarray, mask: np.ndarray, depth_m: float,
     cover = _cover(mask, others, cfg)
     out = [h for n in chosen
            if (h := _refined(k, grid[n], x[n], sub, depth_m, up, cfg, lock, cover)) is not None]
-    out.sort(key=lambda t: t[2])
+    out.sort(key=lambda t: t.score)
     return out
 
 
@@ -468,10 +481,9 @@ def _support_fit(k: np.ndarray, u: np.ndarray, support: np.ndarray, centre_px: n
 
 def _refined(k: np.ndarray, rot: np.ndarray, x: np.ndarray, pts: np.ndarray, depth_m: float,
              up: np.ndarray, cfg: OutlineInitConfig, lock: SilhouetteConfig,
-             cover: CoverMap | None) -> tuple[np.ndarray, np.ndarray, float] | None:
+             cover: CoverMap | None) -> OutlineBox | None:
     """One zonotope candidate (rotation (3, 3), its fit x (5,)) refined in perspective against
-    outline pixels pts (P, 2) at depth depth_m: (camera_from_part, half, outline_score) or
-    None when it reaches behind the camera."""
+    outline pixels pts (P, 2) at depth depth_m, or None when it reaches behind the camera."""
     refine = SilhouetteConfig(outline_points=lock.outline_points, iters=cfg.refine_iters,
                               huber_px=lock.huber_px, track_weight=0.0,
                               extent_prior=cfg.extent_prior, min_outline=lock.min_outline,
@@ -492,9 +504,10 @@ def _refined(k: np.ndarray, rot: np.ndarray, x: np.ndarray, pts: np.ndarray, dep
     pose[:3, 3] *= scale
     # an axis the view looks along can grow unseen: hold it to the others' proportions
     mid_h = float(np.sort(half)[1]) * scale
+    flat = bool(np.min(half * scale) < 1.05 * cfg.min_thickness * mid_h)
     half = np.clip(half * scale, cfg.min_thickness * mid_h, cfg.max_aspect * mid_h)
     score = outline_score(k, pose, -half, half, pts, up, cfg, cover)
-    return (pose, half, score) if np.isfinite(score) else None
+    return OutlineBox(pose, half, score, flat) if np.isfinite(score) else None
 
 
 def better_outline_box(k: np.ndarray, mask: np.ndarray, camera_from_part: np.ndarray,
@@ -540,4 +553,4 @@ def better_outline_box(k: np.ndarray, mask: np.ndarray, camera_from_part: np.nda
     if got is None:
         return None
     now = outline_score(k, camera_from_part, lo, hi, sub, up, cfg, cover)
-    return (got[0], got[1]) if got[2] < now - margin_px else None
+    return (got.pose, got.half) if got.score < now - margin_px and not got.flat else None

@@ -186,7 +186,7 @@ def test_outline_hypotheses_find_upright_boxes_seen_from_above() -> None:
         hyps = outline_box_hypotheses(INTR.matrix, _mask(truth, half), 1.0, up,
                                       OutlineInitConfig())
         assert hyps
-        pose, got, _ = hyps[0]
+        pose, got = hyps[0].pose, hyps[0].half
         assert abs(pose[2, 3] - 1.0) < 1e-6
         errs.append(_sym_angle(pose[:3, :3], truth[:3, :3]))
         sizes.append(np.abs(np.sort(got) / np.sort(half) - 1).max())
