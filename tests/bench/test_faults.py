@@ -23,5 +23,6 @@ def test_kill_9_of_the_generator_and_of_the_supervisor(tmp_path, capsys) -> None
     assert row["output_resumed_ms"] is not None  # a skeleton captured after the kill arrived
     assert r["part1"]["recording"]["readable"] and r["part1"]["recording"]["segments"] == 1
     p2 = r["part2"]
-    assert p2["stages"] >= 6 and p2["orphans"] == [] and p2["lost_ms"] <= 1000
+    # capture, track (with the box resampling), generator, publish, record
+    assert p2["stages"] >= 5 and p2["orphans"] == [] and p2["lost_ms"] <= 1000
     assert "| generator |" in printed and "NOT" not in printed
