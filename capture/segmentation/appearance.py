@@ -190,8 +190,7 @@ class AppearanceSegmenter:
         self._maps: tuple[np.ndarray, np.ndarray] | None = None  # this frame's flow lookup
         self.dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
         self._k3 = np.ones((3, 3), np.uint8)
-        self.support: dict[int, float] = {}  # part -> prompt-time colour density below which
-        # a pixel is not that part
+        self.rare: dict[int, np.ndarray] = {}  # part -> (_NBINS,) bool: colours it is not
 
     # ------------------------------------------------------------------ helpers
 
@@ -269,12 +268,16 @@ class AppearanceSegmenter:
         h, w = out.shape
         preds, fitted = [], []
         for v in ids:
-            inner = cv2.erode((out == v).astype(np.uint8), self._k3)
+            mv = (out == v).astype(np.uint8)
+            bx, by, bw, bh = cv2.boundingRect(mv)  # the part's box (and a pixel around it,
+            # so the erosion sees its border): erode and sample in it
+            bx, by = max(bx - 1, 0), max(by - 1, 0)
+            inner = cv2.erode(mv[by:by + bh + 2, bx:bx + bw + 2], self._k3)
             ys, xs = np.nonzero(inner[::2, ::2])  # every other row and column is enough
             if len(xs) < 6:
                 continue
             step = max(1, len(xs) // self.cfg.motion_samples)  # evenly over the part
-            ys, xs = 2 * ys[::step], 2 * xs[::step]
+            ys, xs = by + 2 * ys[::step], bx + 2 * xs[::step]
             src = np.stack([xs, ys], 1).astype(np.float32)
             dst = np.stack([mx[ys, xs], my[ys, xs]], 1)
             a, inl = cv2.estimateAffine2D(src, dst, method=cv2.RANSAC,
@@ -525,7 +528,7 @@ class AppearanceSegmenter:
                 # colours that make up rare_mass of its clicked sample
                 d = np.sort(self.fg0[k])[::-1]
                 at = int(np.searchsorted(np.cumsum(d), self.cfg.rare_mass))
-                self.support[k] = self.cfg.rare_frac * float(d[min(at, len(d) - 1)])
+                self.rare[k] = self.fg0[k] < self.cfg.rare_frac * float(d[min(at, len(d) - 1)])
             self.shadow[k] = (self._lab_small == k + 1, roi, s)
         return labels
 
@@ -560,18 +563,18 @@ class AppearanceSegmenter:
         markers = np.zeros((h, w), np.int32)
         union = warped > 0
         parts = sorted(self.fg)
-        like = np.stack([self.fg[k][idx] for k in parts])  # (K, h, w) colour densities
+        # (K, h, w) colour densities
+        like = np.stack([self.fg[k][idx] for k in parts])
         p_bg = self.bg[idx]
         ratio = like / (like + p_bg + 1e-12)  # each part against the background
         post = like / (like.sum(axis=0) + p_bg + 1e-12)  # each part against everything
         ratio[like < c.min_support] = 0.0  # colours no part has shown are not part colours
-        if c.rare_frac > 0 and self.support:
-            # ... nor colours far rarer in its prompt-time model than the part's own: what
-            # its adapted model took in from a neighbour of a close colour (a hand holding a
-            # plush) never becomes its colour
-            for i, k in enumerate(parts):
-                if k in self.support:
-                    ratio[i][self.fg0[k][idx] < self.support[k]] = 0.0
+        for i, k in enumerate(parts):
+            # ... nor colours far rarer in its prompt-time model than the colours it was
+            # clicked on, whatever its adapted model learnt (a hand holding a plush, of a
+            # close colour, would be learnt into it pixel by pixel): ``rare_frac``
+            if k in self.rare:
+                ratio[i][self.rare[k][idx]] = 0.0
         best = ratio.max(axis=0)
         limit: dict[int, np.ndarray] = {}  # part -> (h, w) bool: where its box allows it
         plausible = post >= c.rival_frac * post.max(axis=0)  # (K, h, w): no other part is much
