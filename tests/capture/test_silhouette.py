@@ -242,3 +242,22 @@ def test_cover_keeps_a_box_from_growing_over_the_background() -> None:
                                             extent=True, cover=CoverMap(mask, mask))
         size = (hi - lo) / 2 / pose[2, 3]
         assert np.all(size < 1.1 * HALF) and np.all(size > 0.9 * HALF)
+
+
+def test_redetection_replaces_a_wrong_box_and_keeps_a_right_one() -> None:
+    """better_outline_box: a box turned 40 deg off its outline gets a replacement near the
+    truth (up to the box's symmetries, at the same depth); the right box gets none."""
+    from capture.silhouette import OutlineInitConfig, better_outline_box
+
+    rng = np.random.default_rng(5)
+    truth, half, up = _upright_box(rng)
+    mask = _mask(truth, half)
+    cfg = OutlineInitConfig()
+    assert better_outline_box(INTR.matrix, mask, truth, -half, half, up, cfg, 0.3) is None
+    wrong = truth @ make_transform(axis_angle_to_matrix(np.array([0.0, 0.7, 0.3])), np.zeros(3))
+    got = better_outline_box(INTR.matrix, mask, wrong, -half, half, up, cfg, 0.3)
+    assert got is not None
+    pose, new_half = got
+    assert _sym_angle(pose[:3, :3], truth[:3, :3]) < 8.0
+    assert abs(pose[2, 3] - truth[2, 3]) < 1e-6
+    assert np.allclose(np.sort(new_half), np.sort(half), rtol=0.25)
