@@ -668,19 +668,17 @@ class AppearanceSegmenter:
         (a leg from behind the other) comes back without waiting for its shadow; parts of one
         colour never pass the evidence test. -> (h, w) bool."""
         c = self.cfg
-        owner = warped.astype(np.intp) - 1  # -1: no part
-        row = np.full(256, -1, np.intp)
-        row[np.array(parts)] = np.arange(len(parts))
         p_own = post[i]
-        p_oth = np.zeros_like(p_own)
-        has = owner >= 0
-        if has.any():
-            ys, xs = np.nonzero(has)
-            p_oth[ys, xs] = post[row[owner[ys, xs]], ys, xs]
-        cand = ((ratio[i] > c.fg_ratio) & (p_own > c.grow_post) & plausible[i]
-                & ((~has) | (owner == parts[i]) | (p_own > c.evidence * p_oth)))
+        cand = (ratio[i] > c.fg_ratio) & (p_own > c.grow_post) & plausible[i]
         if allowed is not None:
             cand &= allowed
+        ys, xs = np.nonzero(cand & (warped > 0) & (warped != parts[i] + 1))
+        if len(ys):  # pixels the flow gave another part: only on evidence against it
+            row = np.zeros(256, np.intp)
+            row[np.array(parts) + 1] = np.arange(len(parts))
+            p_oth = post[row[warped[ys, xs]], ys, xs]
+            weak = ~(p_own[ys, xs] > c.evidence * p_oth)
+            cand[ys[weak], xs[weak]] = False
         if not cand.any():
             return cand
         cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, self._k3)
