@@ -282,7 +282,7 @@ class AppearanceSegmenter:
             dst = np.stack([mx[ys, xs], my[ys, xs]], 1)
             a, inl = cv2.estimateAffine2D(src, dst, method=cv2.RANSAC,
                                           ransacReprojThreshold=self.cfg.motion_px,
-                                          maxIters=50)
+                                          maxIters=50, refineIters=0)
             if a is None or inl is None or inl.mean() < 0.5:
                 continue
             m = cv2.warpAffine((prev_lab == v).astype(np.uint8), a, (w, h),
