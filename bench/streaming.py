@@ -86,8 +86,7 @@ def load_clips(data: str | Path, n: int, frames: int,
     ``native_heading``, turned by its own fixed yaw (:func:`distill.evaluate.eval_yaws`:
     puppets face anywhere, every mocap take starts facing the same way)."""
     from distill.dataset import load_dataset
-    from distill.evaluate import eval_yaws
-    from models.motion_repr import yaw_matrix
+    from distill.evaluate import eval_yaws, turn_take
     from models.skeleton import CANONICAL
 
     ds = load_dataset(data, "val")
@@ -99,10 +98,9 @@ def load_clips(data: str | Path, n: int, frames: int,
     for i, yaw in zip(cand, eval_yaws(len(cand)), strict=True):
         root = ds.root_translation(i)
         r = root[:frames] - np.array([root[0, 0], 0.0, root[0, 2]])
-        q = ds.rotations(i)[:frames].copy()
+        q = ds.rotations(i)[:frames]
         if not native_heading:
-            turn = yaw_matrix(yaw)
-            r, q[:, 0] = r @ turn.T, turn @ q[:, 0]
+            r, q = turn_take(r, q, yaw)
         out.append(CANONICAL.fk(q, r)[0])
     if not out:
         raise ValueError(f"{data}: no val clip has {frames} frames")

@@ -146,10 +146,9 @@ def load_windows(data: str | Path, window: int, per_clip: int, max_windows: int,
             r = root[s:s + window].copy()
             shift = np.array([r[0, 0], 0.0, r[0, 2]])
             r -= shift
-            q = rot[s:s + window].copy()
+            q = rot[s:s + window]
             if not native_heading:  # about the window's first root position
-                turn = yaw_matrix(yaws[len(feats)])
-                r, q[:, 0] = r @ turn.T, turn @ q[:, 0]
+                r, q = turn_take(r, q, yaws[len(feats)])
             pos = CANONICAL.fk(q, r)[0]
             feats.append(motion_to_features(r, q, foot_contacts(pos, 20.0)))
             poss.append(pos)
@@ -165,6 +164,16 @@ def eval_yaws(n: int, seed: int = 2026) -> np.ndarray:
     """(n,) yaws (radians) the eval windows (and ``bench streaming``'s clips) are turned by:
     uniform over the circle, the same every run."""
     return np.random.default_rng(seed).uniform(-np.pi, np.pi, n)
+
+
+def turn_take(root: np.ndarray, local_rot: np.ndarray, yaw: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """A take turned by ``yaw`` about the vertical through the origin: root (T, 3) and local
+    rotations (T, 22, 3, 3) (joint 0, the pelvis' world rotation, turns), as new arrays."""
+    turn = yaw_matrix(yaw)
+    rot = np.array(local_rot, copy=True)
+    rot[:, 0] = turn @ rot[:, 0]
+    return np.asarray(root) @ turn.T, rot
 
 
 def torch_denoiser(model_dir: Path) -> Denoiser:
@@ -197,7 +206,7 @@ def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.nda
     ``heading`` models), as the runtime does; with ``sides`` (K,) naming a left or right box,
     heading models sample both facings and keep the one the sides agree with
     (:mod:`models.sides`), as the runtime does with named parts."""
-    from models.sides import has_sides, side_agreement
+    from models.sides import has_sides, pick_facing
 
     n, t = corners.shape[:2]
     frames = [WindowFrame.from_boxes(corners[i], valid[i], heading) for i in range(n)]
@@ -237,8 +246,7 @@ def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.nda
     pos = CANONICAL.fk(rot, root)[0]  # (M, T, 22, 3) window frames
     pick = np.arange(n)
     if two:  # per window, the facing whose left side holds the left boxes
-        pick += n * np.array([side_agreement(pos[i + n], corners[i + n], valid[i + n], sides)
-                              > side_agreement(pos[i], corners[i], valid[i], sides)
+        pick += n * np.array([pick_facing(pos[[i, i + n]], corners[[i, i + n]], valid[i], sides)
                               for i in range(n)])
     root, rot, planted, pos = root[pick], rot[pick], planted[pick], pos[pick]
     if foot_lock:  # frame by frame, as the runtime filters its stream

@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.geometry import axis_angle_to_matrix
 from models.motion_repr import MOTION_DIM, Normalizer, WindowFrame, motion_to_features
 from models.skeleton import CANONICAL, foot_contacts
 
@@ -51,20 +50,10 @@ def clip_arrays(root: np.ndarray, local_rot: np.ndarray, text_emb: np.ndarray,
 def _yaw(features: np.ndarray, positions: np.ndarray, angle: float,
          anchor_xz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotate a window about +Y by ``angle`` and shift x/z so ``anchor_xz`` (after rotation) is
-    the origin. features (T, 139), positions (T, 22, 3)."""
-    r = axis_angle_to_matrix(np.array([0.0, angle, 0.0]))
-    f = features.astype(np.float64).copy()
-    p = positions @ r.T
-    f[:, 0:3] = f[:, 0:3] @ r.T
-    # pelvis 6D (first two columns of its world rotation) rotate with the world
-    f[:, 3:6] = f[:, 3:6] @ r.T
-    f[:, 6:9] = f[:, 6:9] @ r.T
-    shift = np.array([anchor_xz[0], 0.0, anchor_xz[1]])
-    shift = r @ shift
-    shift[1] = 0.0
-    f[:, 0:3] -= shift
-    p = p - shift
-    return f.astype(np.float32), p.astype(np.float32)
+    the origin: the window frame of that anchor turned by ``-angle``. features (T, 139),
+    positions (T, 22, 3)."""
+    wf = WindowFrame(np.array([anchor_xz[0], 0.0, anchor_xz[1]]), -angle)
+    return wf.features_to_window(features), wf.points_to_window(positions).astype(np.float32)
 
 
 class WindowSampler:

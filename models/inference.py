@@ -40,7 +40,7 @@ from models.motion_repr import (
     features_to_positions,
     motion_to_features,
 )
-from models.sides import has_sides, side_agreement
+from models.sides import has_sides, pick_facing
 from models.skeleton import CANONICAL, NUM_JOINTS
 
 log = logging.getLogger(__name__)
@@ -415,8 +415,7 @@ class StreamingGenerator:
         pick = 0
         if b == 2:
             pos2 = features_to_positions(self.norm.denormalize(z))  # (2, T, 22, 3)
-            pick = int(side_agreement(pos2[1], c_local[1], valid, self.sides)
-                       > side_agreement(pos2[0], c_local[0], valid, self.sides))
+            pick = pick_facing(pos2, c_local, valid, self.sides)
         wf, c_local, v = frames[pick], c_local[pick:pick + 1], v[:1]
         feats = self.norm.denormalize(z[pick])  # (T, 139) window frame
         if not np.isfinite(feats).all():  # before guidance: its SVDs do not take NaN

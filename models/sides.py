@@ -64,3 +64,12 @@ def side_agreement(positions: np.ndarray, corners: np.ndarray, valid: np.ndarray
     lateral = np.einsum("tkd,td->tk", rel, left)  # (T, K) + on the body's left
     w = valid * (s != 0)[None]
     return float((lateral * s[None] * w).sum() / max(w.sum(), 1) * max((s != 0).sum(), 1))
+
+
+def pick_facing(positions: np.ndarray, corners: np.ndarray, valid: np.ndarray,
+                sides: np.ndarray) -> int:
+    """Which of two candidate facings to keep: 0 or 1. positions (2, T, 22, 3) and corners
+    (2, T, K, 8, 3) each in its own window frame, valid (T, K), sides (K,); the second wins
+    only when its sides agree strictly better (:func:`side_agreement`)."""
+    return int(side_agreement(positions[1], corners[1], valid, sides)
+               > side_agreement(positions[0], corners[0], valid, sides))
