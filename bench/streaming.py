@@ -147,8 +147,7 @@ def whole_window_jerk(gen, boxes: list[np.ndarray], window: int = 40) -> float: 
 
 
 def run(args: argparse.Namespace) -> int:
-    from distill.evaluate import grouping_sides
-    from distill.proxy_boxes import fit_boxes
+    from distill.proxy_boxes import fit_boxes, grouping_sides
     from models.guidance import coverage
     from models.inference import StreamingGenerator
     from models.metrics import jitter, mpjpe

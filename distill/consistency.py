@@ -110,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
     sampler = WindowSampler(clips, norm, args.window or max(DEFAULTS["windows"]), text_drop=0.1,
                             box_fn=box_synthesizer(0.1),
                             heading=meta_t.get("frame", "anchor") == "heading")
+    sided = bool(getattr(teacher, "sides", False))
     student = copy.deepcopy(teacher).train()
     student.requires_grad_(True)
     target = copy.deepcopy(teacher).eval()
@@ -159,20 +160,22 @@ def run(args: argparse.Namespace) -> int:
         a_nk = ab[t_nk][:, None, None]
         x_nk = a_nk.sqrt() * b["x0"] + (1 - a_nk).sqrt() * noise
         cond = (b["history"], b["hist_mask"], b["text"], b["text_keep"])
+        # the boxes, and their sides for a teacher that reads them (models.sides)
+        box = (b["corners"], b["valid"]) + ((b["sides"],) if sided else ())
         with torch.no_grad():  # teacher DDIM step t_{n+k} -> t_n with CFG
-            x0_c = teacher(x_nk, t_nk, *cond, b["corners"], b["valid"])
+            x0_c = teacher(x_nk, t_nk, *cond, *box)
             if w != 1.0:  # at w = 1 the guided prediction is the conditional one
                 x0_u = teacher(x_nk, t_nk, b["history"], b["hist_mask"], b["text"],
                                torch.zeros_like(b["text_keep"]), b["corners"],
-                               torch.zeros_like(b["valid"]))
+                               torch.zeros_like(b["valid"]), *box[2:])
                 x0_g = x0_u + w * (x0_c - x0_u)
             else:
                 x0_g = x0_c
             eps = (x_nk - a_nk.sqrt() * x0_g) / (1 - a_nk).sqrt()
             a_n = ab[t_n][:, None, None]
             x_n = a_n.sqrt() * x0_g + (1 - a_n).sqrt() * eps
-            tgt = f_target(x_n, t_n, *cond, b["corners"], b["valid"])
-        pred = f_student(x_nk, t_nk, *cond, b["corners"], b["valid"])
+            tgt = f_target(x_n, t_n, *cond, *box)
+        pred = f_student(x_nk, t_nk, *cond, *box)
         m = b["frame_mask"]
         cons = (((pred - tgt) ** 2).mean(-1) * m).sum() / m.sum()
         p_pred = features_to_positions_torch(pred * std + mean)

@@ -39,6 +39,7 @@ import numpy as np
 
 from models.diffusion import sample_consistency, sample_ddim
 from models.guidance import GuidanceConfig, guide_motion
+from models.inference import slot_sides, takes_sides
 from models.metrics import motion_metrics
 from models.motion_repr import (
     MOTION_DIM,
@@ -187,6 +188,7 @@ def torch_denoiser(model_dir: Path) -> Denoiser:
         with torch.no_grad():
             return model(*(torch.from_numpy(np.ascontiguousarray(a)) for a in arrays)).numpy()
 
+    run.takes_sides = bool(getattr(model, "sides", False))  # type: ignore[attr-defined]
     return run
 
 
@@ -221,9 +223,11 @@ def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.nda
     mask = np.zeros((m, t), np.float32)
     keep = (np.linalg.norm(text, axis=1) > 0).astype(np.float32)
     cfg = GuidanceConfig()
+    # a model that reads the sides gets them as a ninth input (the same labels for both facings)
+    extra = (slot_sides(sides, m, corners.shape[2]),) if takes_sides(den) else ()
 
     def denoise(x_t: np.ndarray, tt: np.ndarray) -> np.ndarray:
-        return den(x_t, tt, hist, mask, text, keep, corners, valid)
+        return den(x_t, tt, hist, mask, text, keep, corners, valid, *extra)
 
     every = max(1, steps // 50)  # long samplers are guided at 50 evenly spaced steps
     calls = [0]
@@ -258,21 +262,6 @@ def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.nda
     return np.stack([frames[j].points_to_world(p) for j, p in zip(pick, pos, strict=True)])
 
 
-def grouping_sides(grouping: str) -> np.ndarray:
-    """(K,) sides (:mod:`models.sides`) of a proxy-box grouping's boxes: a box of left-only
-    parts (``l_*``) is left, right-only right, others unknown - what the part names of a
-    puppet clicked that way would say."""
-    from distill.proxy_boxes import GROUPINGS
-    from models.sides import LEFT, RIGHT, UNKNOWN
-
-    def side(parts: tuple[str, ...]) -> int:
-        if all(p.startswith("l_") for p in parts):
-            return LEFT
-        return RIGHT if all(p.startswith("r_") for p in parts) else UNKNOWN
-
-    return np.array([side(b) for b in GROUPINGS[grouping]], dtype=np.int8)
-
-
 def baseline(corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """No generative prior: the rest pose, its joint centroid on the boxes' centroid per frame.
     corners (N, T, K, 8, 3) -> positions (N, T, 22, 3)."""
@@ -295,7 +284,7 @@ def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, bo
     generated windows go through :class:`models.footlock.FootLock` (as the runtime's do);
     ``use_sides``: the generator knows which boxes are left and right parts, as the runtime
     does from the part names a user clicks (:func:`grouping_sides`)."""
-    from distill.proxy_boxes import fit_boxes
+    from distill.proxy_boxes import fit_boxes, grouping_sides
 
     rows, generated = [], {}
     for k in boxes:

@@ -25,16 +25,23 @@ class _Wrapper(torch.nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, x_t, t, history, hist_mask, text, text_keep, corners, valid):  # noqa: ANN001, ANN201
-        return self.model(x_t, t, history, hist_mask, text, text_keep, corners, valid)
+    def forward(self, x_t, t, history, hist_mask, text, text_keep, corners, valid, *sides):  # noqa: ANN001, ANN002, ANN201
+        return self.model(x_t, t, history, hist_mask, text, text_keep, corners, valid, *sides)
 
 
-def example_inputs(b: int = 1, t: int = 12, k: int = 8, d: int = 139) -> tuple[torch.Tensor, ...]:
+def reads_sides(model: torch.nn.Module) -> bool:
+    """Whether ``model`` takes the parts' sides (B, K) as a ninth input (:mod:`models.sides`)."""
+    return bool(getattr(model, "sides", False))
+
+
+def example_inputs(b: int = 1, t: int = 12, k: int = 8, d: int = 139,
+                   sides: bool = False) -> tuple[torch.Tensor, ...]:
     g = torch.Generator().manual_seed(0)
-    return (torch.randn(b, t, d, generator=g), torch.full((b,), 500, dtype=torch.long),
-            torch.randn(b, t, d, generator=g), torch.ones(b, t), torch.randn(b, 384, generator=g),
-            torch.ones(b), torch.randn(b, t, k, 8, 3, generator=g),
-            torch.ones(b, t, k, dtype=torch.bool))
+    out = (torch.randn(b, t, d, generator=g), torch.full((b,), 500, dtype=torch.long),
+           torch.randn(b, t, d, generator=g), torch.ones(b, t), torch.randn(b, 384, generator=g),
+           torch.ones(b), torch.randn(b, t, k, 8, 3, generator=g),
+           torch.ones(b, t, k, dtype=torch.bool))
+    return out + ((torch.randint(-1, 2, (b, k), generator=g).float(),) if sides else ())
 
 
 def export_model(model: torch.nn.Module, path: str | Path) -> None:
@@ -44,9 +51,13 @@ def export_model(model: torch.nn.Module, path: str | Path) -> None:
            "hist_mask": {0: "B", 1: "T"}, "text": {0: "B"}, "text_keep": {0: "B"},
            "corners": {0: "B", 1: "T", 2: "K"}, "valid": {0: "B", 1: "T", 2: "K"},
            "x0": {0: "B", 1: "T"}}
+    sides = reads_sides(model)
+    names = INPUT_NAMES + (["sides"] if sides else [])
+    if sides:
+        dyn["sides"] = {0: "B", 1: "K"}
     with torch.no_grad():
-        torch.onnx.export(_Wrapper(model).eval(), example_inputs(), str(path),
-                          input_names=INPUT_NAMES,
+        torch.onnx.export(_Wrapper(model).eval(), example_inputs(sides=sides), str(path),
+                          input_names=names,
                           output_names=["x0"], dynamic_axes=dyn, opset_version=17,
                           dynamo=False)
 

@@ -88,6 +88,21 @@ JOINT_WEIGHT = np.array([1.0 if j in _CORE_JOINTS else 0.3 for j in range(NUM_JO
 _FRAME_ARM_M = 0.05  # length of the axis points a carrying joint adds to the fit
 
 
+def grouping_sides(grouping: str | Sequence[Sequence[str]]) -> np.ndarray:
+    """(K,) sides (:mod:`models.sides`: +1 left, -1 right, 0 unknown) of a grouping's boxes: a
+    box of left-only parts (``l_*``) is left, right-only right, others unknown - what the part
+    names of a puppet clicked that way would say."""
+    from models.sides import LEFT, RIGHT, UNKNOWN
+
+    def side(parts: Sequence[str]) -> int:
+        if all(p.startswith("l_") for p in parts):
+            return LEFT
+        return RIGHT if all(p.startswith("r_") for p in parts) else UNKNOWN
+
+    boxes = GROUPINGS[grouping] if isinstance(grouping, str) else grouping
+    return np.array([side(b) for b in boxes], dtype=np.int8)
+
+
 def group_joints(parts: Sequence[str]) -> tuple[tuple[int, ...], float]:
     """Sorted joints and margin (max of its parts') of a box made of ``parts``."""
     joints = sorted({j for p in parts for j in PARTS[p][0]})
@@ -183,7 +198,8 @@ NO_AUGMENT = BoxAugment(0.0, 0.0, 0, 0.0, 0.0, 0.0, 0.0, 0, False, 0.0, 0.0)
 class ProxyBoxes:
     """corners (T, M, 8, 3) float32 (zeros where invalid), valid (T, M) bool, slot_groups (M,)
     joints of each slot's box (() for padding), grouping name, scale applied, and the
-    classifier-free-guidance flags."""
+    classifier-free-guidance flags; sides (M,) int8 each slot's :func:`grouping_sides` (0 for
+    padding)."""
 
     corners: np.ndarray
     valid: np.ndarray
@@ -192,6 +208,7 @@ class ProxyBoxes:
     scale: float
     boxes_dropped: bool
     text_dropped: bool
+    sides: np.ndarray | None = None
 
 
 def _perturb(corners: np.ndarray, rng: np.random.Generator, aug: BoxAugment) -> None:
@@ -257,9 +274,11 @@ def synthesize_boxes(positions: np.ndarray, rng: np.random.Generator,
     slot_groups: list[tuple[int, ...]] = [()] * max_boxes
     for i, s in enumerate(slots[:k]):
         slot_groups[s] = groups[i]
+    sides = np.zeros(max_boxes, np.int8)
+    sides[slots[:k]] = grouping_sides(grouping)
     boxes_dropped = bool(rng.random() < augment.drop_all_prob)
     if boxes_dropped:
         out_v[:] = False
     out_c[~out_v] = 0.0
     return ProxyBoxes(out_c, out_v, slot_groups, grouping, scale, boxes_dropped,
-                      bool(rng.random() < augment.drop_text_prob))
+                      bool(rng.random() < augment.drop_text_prob), sides)

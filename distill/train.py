@@ -46,6 +46,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-heading", action="store_true",
                    help="direct: keep the window frame unturned (sessions 1-3); default turns "
                         "each window to its boxes' heading (models.motion_repr.box_heading)")
+    p.add_argument("--sides", action="store_true",
+                   help="direct: the box tokens also read each box's side (left/right part, as "
+                        "part names give it; models.sides), a ninth model input")
     p.add_argument("--box-corner", type=int, default=DEFAULTS["box_corner"],
                    help="direct: box encoder corner-MLP width")
     p.add_argument("--box-width", type=int, default=DEFAULTS["box_width"],

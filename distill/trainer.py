@@ -40,9 +40,11 @@ def box_synthesizer(box_drop: float):  # noqa: ANN201 - returns the sampler's bo
 
     aug = BoxAugment(drop_all_prob=box_drop, drop_text_prob=0.0)
 
-    def fn(positions: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def fn(positions: np.ndarray, rng: np.random.Generator
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         boxes = [synthesize_boxes(p, rng, augment=aug) for p in positions]
-        return (np.stack([b.corners for b in boxes]), np.stack([b.valid for b in boxes]))
+        return (np.stack([b.corners for b in boxes]), np.stack([b.valid for b in boxes]),
+                np.stack([b.sides for b in boxes]))
 
     return fn
 
@@ -162,7 +164,8 @@ class Trainer:
                                      cross=getattr(args, "cross", False),
                                      box_corner=getattr(args, "box_corner", 64),
                                      box_width=getattr(args, "box_width", 128),
-                                     frame="heading" if heading else "anchor").to(self.device)
+                                     frame="heading" if heading else "anchor",
+                                     sides=getattr(args, "sides", False)).to(self.device)
             if init:
                 self._warm_start(self.model, Path(init), "teacher")
             if is_main_process():  # the config first, so a running run's checkpoint loads
@@ -320,8 +323,9 @@ class Trainer:
         x0 = b["x0"]
         t, x_t, _ = self._noised(x0, t, noise_seed, grid_prob=DEFAULTS["grid_prob"],
                                  first_prob=DEFAULTS["first_prob"])
+        side = (b["sides"],) if getattr(self.model, "sides", False) else ()
         pred = self.net(x_t, t, b["history"], b["hist_mask"], b["text"], b["text_keep"],
-                        b["corners"], b["valid"])
+                        b["corners"], b["valid"], *side)
         m = b["frame_mask"]  # (B, T)
         msum = m.sum()
         feat_err = ((pred - x0) ** 2).mean(-1)  # (B, T)

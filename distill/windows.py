@@ -12,7 +12,10 @@ A batch is built from random windows of ``window`` frames (20 fps) of the traini
 * a history prefix of random length (0 half the time, else 1..window-1 frames) given to the model
   as known frames, which is how the streaming sampler continues published motion;
 * proxy boxes synthesised from the window's joints with the paper's augmentations
-  (:mod:`distill.proxy_boxes`), for the ControlNet stage;
+  (:mod:`distill.proxy_boxes`), for the ControlNet and direct stages, with each box's side
+  (left/right part, :func:`distill.proxy_boxes.grouping_sides`) as a user's part names would
+  give it: unknown for every box of a window with probability ``side_drop`` (parts not named,
+  or named without a side), and for single boxes with ``side_box_drop``;
 * text embeddings per clip, dropped with probability ``text_drop`` (classifier-free guidance).
 
 Clips shorter than the window are padded with their last frame; ``frame_mask`` excludes the
@@ -58,11 +61,12 @@ def _yaw(features: np.ndarray, positions: np.ndarray, angle: float,
 
 class WindowSampler:
     """Random training batches. ``box_fn(positions (B, T, 22, 3), rng) -> (corners (B, T, K, 8,
-    3), valid (B, T, K))`` synthesises proxy boxes (None for the prior stage)."""
+    3), valid (B, T, K)[, sides (B, K)])`` synthesises proxy boxes (None for the prior stage)."""
 
     def __init__(self, clips: list[ClipArrays], normalizer: Normalizer, window: int = 40,
                  anchor_noise_m: float = 0.15, text_drop: float = 0.25, box_fn=None,  # noqa: ANN001
-                 heading: bool = False) -> None:
+                 heading: bool = False, side_drop: float = 0.3,
+                 side_box_drop: float = 0.15) -> None:
         if not clips:
             raise ValueError("WindowSampler: no training clips")
         self.clips = clips
@@ -72,6 +76,7 @@ class WindowSampler:
         self.text_drop = text_drop
         self.box_fn = box_fn
         self.heading = heading  # also turn each window to its boxes' heading (box_heading)
+        self.side_drop, self.side_box_drop = side_drop, side_box_drop
         lengths = np.array([len(c.features) for c in clips], dtype=np.float64)
         # sample clips by how many windows they hold, so long clips are not under-used
         self.p = np.maximum(lengths - window + 1, 1.0)
@@ -81,7 +86,8 @@ class WindowSampler:
               window: int | None = None) -> dict[str, np.ndarray]:
         """Arrays: x0 (B, T, D) normalised; positions (B, T, 22, 3); history (B, T, D);
         hist_mask (B, T); frame_mask (B, T); text (B, 384); text_keep (B,); and, with box_fn,
-        corners (B, T, K, 8, 3) and valid (B, T, K). ``window`` overrides the frame count T."""
+        corners (B, T, K, 8, 3), valid (B, T, K) and sides (B, K) float32 in {-1, 0, 1}.
+        ``window`` overrides the frame count T."""
         t = window or self.window
         feats = np.empty((size, t, MOTION_DIM), np.float32)
         pos = np.empty((size, t, 22, 3), np.float32)
@@ -104,14 +110,18 @@ class WindowSampler:
             text[b] = c.text
         out: dict[str, np.ndarray] = {}
         if self.box_fn is not None:
-            corners, valid = self.box_fn(pos, rng)
-            corners = corners.astype(np.float32)
+            boxes = self.box_fn(pos, rng)
+            corners, valid = boxes[0].astype(np.float32), boxes[1]
+            sides = (np.asarray(boxes[2], np.float32) if len(boxes) > 2
+                     else np.zeros(valid.shape[::2], np.float32))  # (B, K)
+            sides[rng.random(size) < self.side_drop] = 0.0
+            sides[rng.random(sides.shape) < self.side_box_drop] = 0.0
             for b in range(size):  # each window in its boxes' frame, as the runtime sees it
                 wf = WindowFrame.from_boxes(corners[b], valid[b], self.heading, anchors[b])
                 corners[b] = wf.corners_to_window(corners[b], valid[b])
                 feats[b] = wf.features_to_window(feats[b])
                 pos[b] = wf.points_to_window(pos[b])
-            out["corners"], out["valid"] = corners, valid
+            out["corners"], out["valid"], out["sides"] = corners, valid, sides
         else:
             shift = np.stack([anchors[:, 0], np.zeros(size), anchors[:, 1]], axis=1)
             feats[:, :, 0:3] -= shift[:, None].astype(np.float32)

@@ -190,16 +190,19 @@ class BoxDenoiser(nn.Module):
     replicate padding), so frame-to-frame noise cannot reach the motion whatever the weights.
     ``box_corner`` / ``box_width`` size the box encoder (its corner MLP and per-box width: the
     encoder runs on every corner of every box of every frame, so it costs more than the
-    trunk); ``frame`` is the window frame of :mod:`models.motion_repr` it was trained in.
+    trunk); ``frame`` is the window frame of :mod:`models.motion_repr` it was trained in;
+    ``sides``: the box tokens also read which boxes are left and right parts (a ninth input,
+    (B, K) in {-1, 0, 1}, :mod:`models.sides`), so the model need not guess the facing.
     """
 
     arch = "direct"
 
     def __init__(self, cfg: DenoiserConfig, d_box: int = 256, smooth: int = 5,
                  cross: bool = False, box_corner: int = 64, box_width: int = 128,
-                 frame: str = "anchor") -> None:
+                 frame: str = "anchor", sides: bool = False) -> None:
         super().__init__()
         self.cfg = cfg
+        self.sides = sides
         self.d_box = d_box
         self.smooth = smooth
         self.cross = cross
@@ -208,7 +211,7 @@ class BoxDenoiser(nn.Module):
             raise ValueError(f"BoxDenoiser: frame must be 'anchor' or 'heading', not {frame!r}")
         self.frame = frame  # the window frame it was trained in (models.motion_repr)
         d = cfg.d_model
-        self.box_encoder = BoxEncoder(d_box, d_corner=box_corner, d_box=box_width)
+        self.box_encoder = BoxEncoder(d_box, d_corner=box_corner, d_box=box_width, sides=sides)
         if cross:  # per-box tokens that every block's frame tokens query
             self.box_tok = nn.Linear(self.box_encoder.box_proj.out_features, d)
             self.box_xattn = nn.ModuleList(BoxCrossAttention(d, cfg.n_heads)
@@ -228,17 +231,18 @@ class BoxDenoiser(nn.Module):
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor, history: torch.Tensor,
                 hist_mask: torch.Tensor, text: torch.Tensor, text_keep: torch.Tensor,
-                corners: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+                corners: torch.Tensor, valid: torch.Tensor,
+                sides: torch.Tensor | None = None) -> torch.Tensor:
         m = hist_mask[..., None]  # (B, T, 1)
         bsz, t_len = x_t.shape[:2]
         frames = self.in_proj(torch.cat([x_t, history * m, m], dim=-1))  # (B, T, d)
-        frames = frames + self.box_proj(self.box_encoder(corners, valid))
+        frames = frames + self.box_proj(self.box_encoder(corners, valid, sides))
         cond = self.time_mlp(timestep_embedding(t, self.cfg.d_model))
         cond = cond + self.text_proj(text) * text_keep[:, None]
         h = torch.cat([cond[:, None], frames], dim=1)  # (B, 1 + T, d)
         h = h + self.pos[: h.shape[1]]
         if self.cross:
-            tok, _, _ = self.box_encoder.box_tokens(corners, valid)  # (B*T, K, db)
+            tok, _, _ = self.box_encoder.box_tokens(corners, valid, sides)  # (B*T, K, db)
             tok = self.box_tok(tok).reshape(bsz, t_len, tok.shape[1], -1)  # (B, T, K, d)
         for i, blk in enumerate(self.blocks):
             h = blk(h)
@@ -249,7 +253,7 @@ class BoxDenoiser(nn.Module):
     def config_dict(self) -> dict:
         return {"arch": self.arch, "denoiser": asdict(self.cfg), "d_box": self.d_box,
                 "smooth": self.smooth, "cross": self.cross, "box_corner": self.box_corner,
-                "box_width": self.box_width, "frame": self.frame}
+                "box_width": self.box_width, "frame": self.frame, "sides": self.sides}
 
 
 def build_model(meta: dict) -> nn.Module:
@@ -258,5 +262,5 @@ def build_model(meta: dict) -> nn.Module:
     if meta.get("arch", "controlnet") == "direct":
         return BoxDenoiser(cfg, meta["d_box"], meta.get("smooth", 5), meta.get("cross", False),
                            meta.get("box_corner", 64), meta.get("box_width", 128),
-                           meta.get("frame", "anchor"))
+                           meta.get("frame", "anchor"), meta.get("sides", False))
     return BoxMotionModel(cfg, meta["d_box"])

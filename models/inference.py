@@ -62,6 +62,8 @@ _INPUTS: dict[str, tuple[str, tuple[int | str, ...]]] = {
     "history": ("float", ("B", "T", MOTION_DIM)), "hist_mask": ("float", ("B", "T")),
     "text": ("float", ("B", TEXT_DIM)), "text_keep": ("float", ("B",)),
     "corners": ("float", ("B", "T", "K", 8, 3)), "valid": ("bool", ("B", "T", "K"))}
+#: The optional ninth input of models that read the parts' sides (``"sides": true`` in their JSON).
+_SIDES_INPUT = {"sides": ("float", ("B", "K"))}
 _OUTPUTS: dict[str, tuple[str, tuple[int | str, ...]]] = {
     "x0": ("float", ("B", "T", MOTION_DIM))}
 
@@ -136,19 +138,42 @@ class OnnxDenoiser:
         except Exception as e:  # onnxruntime raises several private types
             raise ModelFileError(f"generator model {path} cannot be loaded (not a valid ONNX "
                                  f"file?): {e}") from None
-        check_contract(path, "input", _INPUTS,
-                       {i.name: (i.type, tuple(i.shape)) for i in self.session.get_inputs()})
+        have = {i.name: (i.type, tuple(i.shape)) for i in self.session.get_inputs()}
+        #: whether the graph reads the parts' sides (:mod:`models.sides`) as a ninth input
+        self.takes_sides = "sides" in have
+        check_contract(path, "input", {**_INPUTS, **(_SIDES_INPUT if self.takes_sides else {})},
+                       have)
         check_contract(path, "output", _OUTPUTS,
                        {o.name: (o.type, tuple(o.shape)) for o in self.session.get_outputs()})
 
     def __call__(self, x_t: np.ndarray, t: np.ndarray, history: np.ndarray,
                  hist_mask: np.ndarray, text: np.ndarray, text_keep: np.ndarray,
-                 corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
+                 corners: np.ndarray, valid: np.ndarray,
+                 sides: np.ndarray | None = None) -> np.ndarray:
+        """x0 (B, T, 139); ``sides`` (B, K) in {-1, 0, 1} is used by graphs that read it
+        (all unknown when None) and ignored by the others."""
         feeds = {"x_t": x_t.astype(np.float32), "t": t.astype(np.int64),
                  "history": history.astype(np.float32), "hist_mask": hist_mask.astype(np.float32),
                  "text": text.astype(np.float32), "text_keep": text_keep.astype(np.float32),
                  "corners": corners.astype(np.float32), "valid": valid.astype(bool)}
+        if self.takes_sides:
+            feeds["sides"] = slot_sides(sides, len(x_t), corners.shape[2]) if (
+                sides is None or np.ndim(sides) == 1) else np.asarray(sides, np.float32)
         return self.session.run(["x0"], feeds)[0]
+
+
+def takes_sides(den: object) -> bool:
+    """Whether a denoiser callable reads the parts' sides as a ninth argument."""
+    return bool(getattr(den, "takes_sides", False))
+
+
+def slot_sides(sides: np.ndarray | None, batch: int, slots: int) -> np.ndarray:
+    """(B, K) float32 sides for every window of a batch from (K',) labels (None: unknown)."""
+    out = np.zeros((batch, slots), np.float32)
+    if sides is not None:
+        s = np.asarray(sides, np.float32).reshape(-1)[:slots]
+        out[:, : len(s)] = s
+    return out
 
 
 def puppet_scale(corners: np.ndarray, valid: np.ndarray) -> float:
@@ -399,8 +424,10 @@ class StreamingGenerator:
         text = np.repeat(self.text[None].astype(np.float32), b, axis=0)
         keep = np.full(b, float(np.linalg.norm(self.text) > 0), np.float32)
 
+        extra = (slot_sides(self.sides, b, c_local.shape[2]),) if takes_sides(self.den) else ()
+
         def denoise(x_t: np.ndarray, tt: np.ndarray) -> np.ndarray:
-            x0 = self.den(x_t, tt, history, hist_mask, text, keep, c_local, v)
+            x0 = self.den(x_t, tt, history, hist_mask, text, keep, c_local, v, *extra)
             x0[:, :h] = history[:, :h]  # published frames are known exactly
             return x0
 

@@ -138,3 +138,18 @@ def test_drops_occlusion_and_guidance_flags(clip) -> None:
         synthesize_boxes(pos, rng, rot, num_boxes=9)
     with pytest.raises(ValueError, match="positions"):
         fit_boxes(pos[:, :10], "whole")
+
+
+def test_slot_sides_follow_the_shuffled_groups(clip) -> None:
+    from models.sides import side_of
+    from models.skeleton import JOINT_NAMES
+
+    pos, rot = clip
+    for seed in range(5):
+        pb = synthesize_boxes(pos, np.random.default_rng(seed), rot, grouping="puppet")
+        for slot, joints in enumerate(pb.slot_groups):
+            names = {side_of(JOINT_NAMES[j].replace("_", " ")) for j in joints}
+            want = names.pop() if len(names) == 1 else 0  # one side for all its joints
+            assert pb.sides[slot] == (want if joints else 0)
+        assert sorted(pb.sides[[s for s, grp in enumerate(pb.slot_groups) if grp]]) == [
+            -1, -1, 0, 0, 1, 1]

@@ -249,8 +249,57 @@ def test_eval_windows_face_every_way(tiny_dataset: Path) -> None:
 
 
 def test_grouping_sides() -> None:
-    from distill.evaluate import grouping_sides
+    from distill.proxy_boxes import grouping_sides
 
     assert grouping_sides("puppet").tolist() == [0, 0, 1, -1, 1, -1]
     assert grouping_sides("banana").tolist() == [0, 0, 1, -1]
     assert grouping_sides("whole").tolist() == [0]
+
+
+def test_sampler_gives_the_sides_a_user_would_name() -> None:
+    """Windows carry each slot's side (left/right part) from its grouping, dropped for whole
+    windows (``side_drop``) as when parts are not named."""
+    from distill.proxy_boxes import BoxAugment, synthesize_boxes
+    from distill.windows import WindowSampler, clip_arrays
+    from models.motion_repr import MOTION_DIM, Normalizer
+
+    clips = []
+    for s in range(3):
+        loc, root = canonical_motion(t=48, seed=s)
+        clips.append(clip_arrays(root, loc, np.zeros(384, np.float32)))
+    aug = BoxAugment(drop_all_prob=0.0, drop_box_prob=0.0)
+
+    def puppet(positions: np.ndarray, rng: np.random.Generator):  # noqa: ANN202
+        boxes = [synthesize_boxes(p, rng, grouping="puppet", augment=aug) for p in positions]
+        return (np.stack([b.corners for b in boxes]), np.stack([b.valid for b in boxes]),
+                np.stack([b.sides for b in boxes]))
+
+    ident = Normalizer(np.zeros(MOTION_DIM, np.float32), np.ones(MOTION_DIM, np.float32))
+    b = WindowSampler(clips, ident, 24, box_fn=puppet, heading=True, side_drop=0.5,
+                      side_box_drop=0.0).batch(np.random.default_rng(0), 64)
+    named = np.abs(b["sides"]).sum(1)  # 4 named limbs, or none when the window's are dropped
+    assert set(named.tolist()) == {0.0, 4.0}
+    assert 15 < (named == 0).sum() < 49
+    assert (b["sides"].sum(1) == 0).all()  # two left and two right
+
+
+def test_sided_model_trains_exports_and_evaluates(tiny_dataset: Path, tmp_path: Path) -> None:
+    """``--sides``: the model reads left/right labels; its ONNX export takes them as a ninth
+    input and eval (torch and runtime ONNX) feeds them."""
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(tiny_dataset), "--out", str(run), "--steps", "2",
+                 "--batch", "4", "--window", "24", "--d-model", "32", "--layers", "1",
+                 "--sides"]) == 0
+    assert json.loads((run / "teacher.json").read_text())["sides"]
+    from distill.export import main as export_main
+
+    gen = tmp_path / "gen"
+    assert export_main(["--model", str(run), "--out", str(gen), "--steps", "1"]) == 0
+    assert OnnxDenoiser(gen / "generator.onnx").takes_sides
+    for model in (run, gen):
+        out = tmp_path / f"{model.name}.json"
+        assert main(["eval", "--data", str(tiny_dataset), "--model", str(model), "--window",
+                     "24", "--boxes", "6", "--no-retrieval", "--steps", "1", "--json",
+                     str(out)]) == 0
+        rows = json.loads(out.read_text())
+        assert np.isfinite(rows[-1]["mpjpe_m"])

@@ -138,3 +138,50 @@ def test_cross_attention_variant_is_a_set_and_exports() -> None:
         b = model(*ins[:6], ins[6][:, :, perm], ins[7][:, :, perm])
     assert torch.allclose(a, b, atol=1e-5)
     assert build_model(model.config_dict()).cross
+
+
+def _sided_model() -> BoxDenoiser:
+    torch.manual_seed(2)
+    m = BoxDenoiser(SMALL, d_box=32, smooth=3, sides=True).eval()
+    with torch.no_grad():  # trained side embeddings are not zero
+        m.box_encoder.side_emb.weight.normal_(0, 0.5)
+    return m
+
+
+def test_sides_start_at_zero_and_then_matter() -> None:
+    torch.manual_seed(3)
+    fresh = BoxDenoiser(SMALL, d_box=32, smooth=3, sides=True).eval()
+    ins = list(example_inputs(2, 10, 4, sides=True))
+    with torch.no_grad():  # a fresh side embedding changes nothing: warm starts keep behaviour
+        assert torch.allclose(fresh(*ins[:8]), fresh(*ins), atol=1e-6)
+        model = _sided_model()
+        left, right = torch.ones(2, 4), -torch.ones(2, 4)
+        assert (model(*ins[:8], left) - model(*ins[:8], right)).abs().max() > 1e-3
+
+
+def test_sided_model_is_a_set_of_labelled_boxes_and_exports(tmp_path: Path) -> None:
+    model = _sided_model()
+    ins = list(example_inputs(1, 10, 4, sides=True))
+    ins[8] = torch.tensor([[1.0, -1.0, 0.0, 1.0]])
+    perm = torch.tensor([2, 0, 3, 1])
+    with torch.no_grad():  # permuting boxes with their labels changes nothing
+        a = model(*ins)
+        b = model(*ins[:6], ins[6][:, :, perm], ins[7][:, :, perm], ins[8][:, perm])
+    assert torch.allclose(a, b, atol=1e-5)
+    cfg = model.config_dict()
+    assert cfg["sides"] and build_model(cfg).sides
+    path = tmp_path / "sided.onnx"
+    export_model(model, path)
+    den = OnnxDenoiser(path)
+    assert den.takes_sides
+    out = den(*[x.numpy() for x in ins])
+    assert np.abs(out - a.numpy()).max() < 1e-4
+    # (K,) labels are broadcast over the batch; no labels means every side unknown
+    assert np.abs(den(*[x.numpy() for x in ins[:8]], ins[8][0].numpy()) - out).max() < 1e-6
+    with torch.no_grad():
+        unknown = model(*ins[:8], torch.zeros(1, 4)).numpy()
+    assert np.abs(den(*[x.numpy() for x in ins[:8]]) - unknown).max() < 1e-4
+
+
+def test_models_without_sides_export_eight_inputs(onnx_path: tuple[BoxDenoiser, Path]) -> None:
+    assert not OnnxDenoiser(onnx_path[1]).takes_sides

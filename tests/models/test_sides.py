@@ -65,3 +65,26 @@ def test_named_sides_turn_the_body_to_them(named: bool) -> None:
     out = [o for i in range(4) for o in gen.push(i, i, corners, np.ones(2, bool))]
     left = out[-1].positions[1] - out[-1].positions[2]  # the body's left hip - right hip
     assert (left[0] < 0) == named  # named: the body's left is where the left boxes are
+
+
+def test_a_model_that_reads_sides_gets_them_from_the_streamer() -> None:
+    """A denoiser with ``takes_sides`` gets the named sides per box slot (B, K) as a ninth
+    argument; one without gets eight arguments."""
+    seen: list[np.ndarray] = []
+
+    def sided(*args: np.ndarray) -> np.ndarray:
+        assert len(args) == 9
+        seen.append(args[8])
+        return _rest_den(*args[:8])
+
+    sided.takes_sides = True  # type: ignore[attr-defined]
+    norm = Normalizer(np.zeros(MOTION_DIM, np.float32), np.ones(MOTION_DIM, np.float32))
+    gen = StreamingGenerator(sided, norm, StreamingConfig(
+        history=0, context=3, steps=1, sampler="consistency", guidance=False), heading=True)
+    gen.set_sides(sides_of(["head", "arm_l", "arm_r"]))
+    corners = np.concatenate([_two_boxes(0.3)[0][:1], _two_boxes(0.3)[0]]).astype(np.float32)
+    for i in range(3):
+        gen.push(i, i, corners, np.ones(3, bool))
+    assert seen and all(s.shape[1] == 8 for s in seen)
+    assert seen[-1][:, :3].tolist() == [[0, 1, -1]] * len(seen[-1])
+    assert not seen[-1][:, 3:].any()
