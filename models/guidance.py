@@ -32,7 +32,10 @@ class GuidanceConfig:
     iterations: int = 4  # Jacobian-transpose steps per call; each costs one FK
     step_translation: float = 0.5  # fraction of the mean box-to-joint gap closed by the root
     step_rotation: float = 2.0  # rad per (m^2) of torque; small enough to stay stable
-    max_rotation_rad: float = 0.15  # per joint and iteration, bounds the change
+    max_rotation_rad: float = 0.03  # per joint and iteration, bounds the change. Session 5:
+    # 0.15 let each frame's joints swing to wherever that frame's (noisy) boxes pulled them: on
+    # the demo's box stream 0.03 cut joint jerk 262 -> 195 m/s^3 with the same coverage
+    # (`dancingbox eval` 6 boxes 98.4 vs 98.5 %, bench streaming 98.4 vs 98.7 %)
     inset_m: float = 0.02  # aim this far inside a box (capped at half its size) so joints
     # end up inside rather than creeping towards the surface
 
