@@ -221,6 +221,7 @@ def export_student(model, teacher_dir: Path, out: Path, sigma: float, scale: flo
         def __init__(self) -> None:
             super().__init__()
             self.inner = model
+            self.sides = bool(getattr(model, "sides", False))  # exported as a ninth input
 
         def forward(self, x_t, t, *cond):  # noqa: ANN001, ANN002, ANN202
             c_skip, c_out = boundary(t, sigma, scale)
@@ -229,7 +230,9 @@ def export_student(model, teacher_dir: Path, out: Path, sigma: float, scale: flo
     torch.save(model.state_dict(), out / "student.pt")
     meta = {**model.config_dict(), "consistency": {"sigma_data": sigma, "timestep_scaling":
                                                    scale, "guidance_scale": w},
-            "streaming": {"sampler": "consistency", "steps": 2}}
+            # the runtime settings of distill/export.py's defaults, with the student's sampler
+            "streaming": {"sampler": "consistency", "steps": 2, "history": 0, "context": 39,
+                          "hop": 1, "smooth": 0.7, "guidance": True, "foot_lock": False}}
     (out / "student.json").write_text(json.dumps(meta, indent=2))
     (out / "generator.json").write_text(json.dumps(meta, indent=2))
     shutil.copy(teacher_dir / "normalizer.npz", out / "normalizer.npz")

@@ -303,3 +303,10 @@ def test_sided_model_trains_exports_and_evaluates(tiny_dataset: Path, tmp_path: 
                      str(out)]) == 0
         rows = json.loads(out.read_text())
         assert np.isfinite(rows[-1]["mpjpe_m"])
+    student = tmp_path / "student"  # its consistency student reads them too
+    assert main(["distill", "--data", str(tiny_dataset), "--teacher", str(run), "--out",
+                 str(student), "--steps", "2", "--batch", "2", "--window", "24"]) == 0
+    assert OnnxDenoiser(student / "generator.onnx").takes_sides
+    meta = json.loads((student / "generator.json").read_text())
+    assert meta["sides"] and meta["frame"] == "heading"
+    assert meta["streaming"]["sampler"] == "consistency" and meta["streaming"]["context"] == 39
