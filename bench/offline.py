@@ -5,7 +5,9 @@ The clip is the built-in synthetic puppet scene rendered to a video file first (
 not timed), or your own ``--video`` with ``--clicks``. The timed part is exactly
 ``dancingbox process CLIP`` (:mod:`rt.process`): decoding, segmentation + point tracking +
 sliding-window boxes (monocular: a video file has no depth), 20 fps resampling, the
-streaming generator and the BVH (``--preview`` adds the preview video). Reported: wall time,
+streaming generator and the BVH (``--preview`` adds the preview video). On two cores or more
+the capture chain and the generator run side by side in two processes (``--workers 1``: one
+process; the outputs are the same); the JSON gives each process's CPU seconds. Reported: wall time,
 its ratio to the clip's duration (below 1: faster than real time) and, beside it, the paper's
 figure: 160 s for a clip on an NVIDIA RTX 4090 (SAM2 + pi3 + CoTracker3 + a 1000-step
 diffusion model), a different method on a desktop GPU, whereas this runs on whatever this
@@ -50,6 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="onnxruntime execution provider for the generator")
     p.add_argument("--model-dir", default=None,
                    help="generator model folder (default models/weights/generator)")
+    p.add_argument("--workers", type=int, choices=(1, 2), default=None,
+                   help="dancingbox process --workers: 2 = capture chain and generator on two "
+                   "cores (default on a 2-core machine), 1 = one process")
     p.add_argument("--json", metavar="OUT", default="bench-offline.json",
                    help="write the figures here (default bench-offline.json)")
 
@@ -121,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
     process.add_arguments(parser)  # every flag of `process` at its default, then ours
     ns = parser.parse_args([str(clip)])
     vars(ns).update(clicks=clicks, out=str(out / "outputs"), json=str(figures), rgbd=False,
-                    no_depth=True, no_preview=not args.preview, model_dir=args.model_dir)
+                    no_depth=True, no_preview=not args.preview, model_dir=args.model_dir,
+                    workers=args.workers)
     t0 = time.perf_counter()
     code = process.run(ns)
     wall = time.perf_counter() - t0
@@ -135,7 +141,8 @@ def run(args: argparse.Namespace) -> int:
           f"paper: {PAPER_WALL_S:g} s for a {PAPER_CLIP_S:g} s clip on an RTX 4090 "
           f"= {result['paper']['ratio_to_realtime']:.0f} x real time")
     print(f"generator: {result['generator']}; onnxruntime provider {args.provider} -> "
-          f"{providers[0]}")
+          f"{providers[0]}; {result['workers']} process(es), CPU s "
+          + ", ".join(f"{k} {v:.1f}" for k, v in (result["cpu_s"] or {}).items()))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=1))
@@ -157,5 +164,8 @@ def offline_report(clip: Path, frames: int, seconds: float, wall: float, proc: d
         if wall > 0 else None,
         "provider": provider, "onnxruntime_providers": providers,
         "generator": proc.get("generator"), "stages_process_ms": proc.get("proc_ms", {}),
+        # processes the replay ran in, and the CPU seconds of each (main; chain: the capture
+        # chain's child with two workers): the chain's is the floor of the wall time
+        "workers": proc.get("workers"), "cpu_s": proc.get("cpu_s", {}),
         "outputs": proc.get("outputs", {}),
     }

@@ -12,6 +12,7 @@ and boxes beside the generated skeleton in 3D, frame-synchronous).
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -36,10 +37,16 @@ class ReplayStats:
     frames: int = 0
     seconds: float = 0.0
     proc_ms: dict[str, list[float]] = field(default_factory=dict)
+    #: CPU seconds (all threads) per process of the replay: ``main`` (this one, while it
+    #: replayed) and, with two workers, ``chain`` (the capture chain's, start-up included)
+    cpu_s: dict[str, float] = field(default_factory=dict)
+    workers: int = 1
 
     def to_json(self) -> dict[str, Any]:
         return {"frames": self.frames, "seconds": round(self.seconds, 3),
                 "fps": round(self.frames / self.seconds, 2) if self.seconds > 0 else 0.0,
+                "workers": self.workers,
+                "cpu_s": {k: round(v, 2) for k, v in self.cpu_s.items()},
                 "proc_ms": {k: summarize(v) for k, v in self.proc_ms.items()}}
 
 
@@ -51,37 +58,106 @@ def _run(name: str, worker: Worker, stream: str, msg: DataMessage,
     return outs
 
 
-def replay(frames: Iterable[VideoFrame], clicks: list[Click], *,
+@dataclass(frozen=True)
+class FrameSource:
+    """Where :func:`replay`'s frames come from, in a form another process can open: a file,
+    image-folder or RGB-D source (``params`` of :func:`source_frames`, ``depth``) or a session
+    recording's video frames (``recording``, a folder)."""
+
+    params: dict[str, Any] | None = None
+    depth: bool = True
+    recording: str | None = None
+
+    def frames(self) -> Iterator[VideoFrame]:
+        if self.recording is not None:
+            from rt.recording import read_recording
+
+            return (r.message for r in read_recording(self.recording) if r.stream == "video")
+        return source_frames(dict(self.params or {}), self.depth)
+
+
+def replay(frames: Iterable[VideoFrame] | FrameSource | CaptureChain, clicks: list[Click], *,
            camera: dict[str, Any] | None = None, part_names: list[str] | None = None,
            generator: bool = False, model_dir: str | None = None, use_depth: bool = True,
-           stats: ReplayStats | None = None) -> Iterator[tuple[str, DataMessage]]:
+           stats: ReplayStats | None = None,
+           workers: int | None = None) -> Iterator[tuple[str, DataMessage]]:
     """Run the stage chain over ``frames``; yields ``(stream, message)`` in order, the input
-    frames included (stream ``video``). ``clicks`` are applied like the live UI's."""
-    from rt.stages.box_stage import BoxWorker
+    frames included (stream ``video``). ``clicks`` are applied like the live UI's.
+
+    ``workers``: 2 runs the capture chain (decoding, the track stage, the 20 fps resampling)
+    in a child process (:class:`CaptureChain`) and the generator here, so the two use two
+    cores at once (a pipeline: the generator answers frame t while the child tracks frame
+    t + 1); 1 runs everything in this process. Both give the same messages in the same order:
+    each stage sees exactly the inputs it sees in one process. Default: 2 when ``frames`` is
+    a :class:`FrameSource` (the child opens it itself) and this process may use two cores or
+    more, else 1. ``frames`` may also be a :class:`CaptureChain` started earlier (its own
+    clicks, camera and parts apply), so that its start-up overlaps the caller's."""
+    stats = stats if stats is not None else ReplayStats()
+    if workers is None:
+        workers = 2 if isinstance(frames, CaptureChain) or (
+            isinstance(frames, FrameSource) and usable_cores() >= 2) else 1
+    if isinstance(frames, CaptureChain) or workers >= 2:
+        if not isinstance(frames, FrameSource | CaptureChain):
+            raise ValueError("replay(workers=2) needs a FrameSource (the child opens it)")
+        chain = frames if isinstance(frames, CaptureChain) else CaptureChain(
+            frames, clicks, camera=camera, part_names=part_names, use_depth=use_depth)
+        yield from chain.replay(generator=generator, model_dir=model_dir, stats=stats)
+        return
+    if isinstance(frames, FrameSource):
+        frames = frames.frames()
+    t_start, c_start = time.perf_counter(), time.process_time()
+    gen = _generator(part_names, model_dir) if generator else None
+    try:
+        for stream, msg in _capture_chain(frames, clicks, camera=camera,
+                                          part_names=part_names, use_depth=use_depth,
+                                          stats=stats):
+            yield stream, msg
+            if gen is not None and stream == "boxes":
+                yield from _run("generator", gen, stream, msg, stats)
+    finally:
+        stats.seconds = time.perf_counter() - t_start
+        stats.cpu_s["main"] = time.process_time() - c_start
+        if gen is not None:
+            gen.close()
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _generator(part_names: list[str] | None, model_dir: str | None) -> Worker:
     from rt.stages.generator_stage import GeneratorWorker
+
+    gen = GeneratorWorker(part_names=part_names or [],
+                          **({"model_dir": model_dir} if model_dir else {}))
+    gen.open(WorkerContext("generator", dict(gen.params), offline=True))
+    return gen
+
+
+def _capture_chain(frames: Iterable[VideoFrame], clicks: list[Click], *,
+                   camera: dict[str, Any] | None, part_names: list[str] | None,
+                   use_depth: bool, stats: ReplayStats) -> Iterator[tuple[str, Any]]:
+    """The track and box stages over ``frames``: every ``(stream, message)`` in order (the
+    generator, when there is one, takes each ``boxes`` message as it comes)."""
+    from rt.stages.box_stage import BoxWorker
     from rt.stages.track_stage import TrackWorker
 
-    stats = stats if stats is not None else ReplayStats()
     track = TrackWorker(camera=camera, part_names=part_names or [], use_depth=use_depth)
     box = BoxWorker()
-    chain: list[tuple[str, Worker]] = [("track", track), ("box", box)]
-    if generator:
-        chain.append(("generator", GeneratorWorker(part_names=part_names or [], **(
-            {"model_dir": model_dir} if model_dir else {}))))
-    inputs = {"track": "video", "box": "boxes_cam", "generator": "boxes"}
-    for name, w in chain:
+    for name, w in (("track", track), ("box", box)):
         w.open(WorkerContext(name, dict(w.params), offline=True))
     for c in clicks:
         track.on_control(c)
-    t_start = time.perf_counter()
 
-    def downstream(i: int, items: list[tuple[str, DataMessage]]) -> Iterator[tuple[str, Any]]:
+    def boxed(items: list[tuple[str, DataMessage]]) -> Iterator[tuple[str, Any]]:
         for stream, msg in items:
             yield stream, msg
-            for j in range(i + 1, len(chain)):
-                name, w = chain[j]
-                if inputs[name] == stream:
-                    yield from downstream(j, _run(name, w, stream, msg, stats))
+            if stream == "boxes_cam":
+                yield from _run("box", box, stream, msg, stats)
 
     announced = camera is not None
     try:
@@ -89,7 +165,7 @@ def replay(frames: Iterable[VideoFrame], clicks: list[Click], *,
             vf = vf.with_stamp("capture")
             stats.frames += 1
             yield "video", vf
-            yield from downstream(0, _run("track", track, "video", vf, stats))
+            yield from boxed(_run("track", track, "video", vf, stats))
             if not announced and track.pipe is not None and track.pipe.intrinsics is not None:
                 # the camera the pipeline assumed (no calibration): the preview projects the
                 # boxes with it (stream "camera", a rt.sources camera map)
@@ -97,11 +173,224 @@ def replay(frames: Iterable[VideoFrame], clicks: list[Click], *,
 
                 announced = True
                 yield "camera", camera_to_dict(track.pipe.intrinsics, track.pipe.world_from_camera)
-        yield from downstream(0, [(s, m.with_stamp("track")) for s, m in track.flush()])
+        yield from boxed([(s, m.with_stamp("track")) for s, m in track.flush()])
     finally:
-        stats.seconds = time.perf_counter() - t_start
-        for _, w in chain:
-            w.close()
+        track.close()
+        box.close()
+
+
+# ------------------------------------------------------------------ two processes
+
+#: Frames the child may run ahead of this process (messages queued between the two; each
+#: holds one frame's video, masks, tracks and boxes, about 1.3 MB at 640x480).
+PARALLEL_AHEAD = 32
+#: Seconds without a message from a child that has died before its end message.
+CHILD_POLL_MS = 500
+
+
+class CaptureChain:
+    """The capture chain of :func:`replay` (decoding, the track stage, the 20 fps
+    resampling) in a child process, started at construction: :meth:`replay` then yields
+    every ``(stream, message)`` in the one-process order, with the generator run here.
+
+    The child (``python -m rt.offline``: it imports only what the chain needs, and exits by
+    itself when this process is gone) sends one ZeroMQ message per camera frame over a
+    private ipc socket: that frame's ``(stream, message)`` list, pickled with its arrays as
+    out-of-band zero-copy parts (both ends are this program). ZeroMQ's own I/O threads move
+    the bytes, so neither side waits for the other's Python thread; the child blocks only
+    when it is :data:`PARALLEL_AHEAD` frames ahead. Both keep OpenCV's default thread pool:
+    on a busy machine a one-thread child gets a smaller share of the cores than the one
+    process did with OpenCV's two threads (measured at load 5-6: 44 s against 28-35 s for
+    the 10 s clip), and on an idle one its second thread uses what the generator leaves."""
+
+    def __init__(self, source: FrameSource, clicks: list[Click], *,
+                 camera: dict[str, Any] | None = None, part_names: list[str] | None = None,
+                 use_depth: bool = True) -> None:
+        import pickle
+        import subprocess
+        import sys
+        import tempfile
+
+        import zmq
+
+        self.t_start = time.perf_counter()
+        self.run_dir = tempfile.mkdtemp(prefix="dbx-offline-")  # 0700: only this user
+        endpoint = f"ipc://{self.run_dir}/chain.sock"
+        self.ctx = zmq.Context(io_threads=1)
+        self.pull = self.ctx.socket(zmq.PULL)
+        self.pull.linger = 0
+        self.pull.rcvhwm = PARALLEL_AHEAD
+        self.pull.bind(endpoint)
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(
+            p or os.getcwd() for p in sys.path if p == "" or Path(p).is_dir()))
+        # its own session, as a live stage (rt.procs): a terminal's Ctrl-C reaches only this
+        # process, which then ends the child; and the scheduler's per-session share
+        # (autogroup) counts it apart, as it counts the stages of the live graph
+        self.child = subprocess.Popen([sys.executable, "-m", "rt.offline"],
+                                      stdin=subprocess.PIPE, env=env, start_new_session=True)
+        try:
+            self.child.stdin.write(pickle.dumps((endpoint, source, clicks, camera, part_names,
+                                                 use_depth, os.getpid())))
+            self.child.stdin.close()
+        except BrokenPipeError:
+            pass  # it died at once: replay() says so
+        self.names = list(part_names or [])
+        self.done = False  # the child sent its end message
+
+    def replay(self, *, generator: bool = False, model_dir: str | None = None,
+               stats: ReplayStats | None = None) -> Iterator[tuple[str, Any]]:
+        """Every ``(stream, message)`` of the chain, the generator's after each ``boxes``
+        message (as :func:`replay`); closes the chain at the end."""
+        import pickle
+
+        stats = stats if stats is not None else ReplayStats()
+        stats.workers = 2
+        c_start = time.process_time()
+        gen = None
+        try:
+            gen = _generator(self.names, model_dir) if generator else None
+            while True:
+                if not self.pull.poll(CHILD_POLL_MS):
+                    if self.child.poll() is not None:
+                        raise RuntimeError(f"the capture chain's process exited (code "
+                                           f"{self.child.returncode}) before the end of the "
+                                           "frames")
+                    continue
+                head, *bufs = self.pull.recv_multipart(copy=False)
+                kind, payload = pickle.loads(head.buffer, buffers=[b.buffer for b in bufs])
+                if kind == "error":
+                    raise RuntimeError(f"the capture chain failed:\n{payload}")
+                if kind == "end":
+                    self.done = True
+                    for name, ms in payload["proc_ms"].items():
+                        stats.proc_ms.setdefault(name, []).extend(ms)
+                    stats.cpu_s["chain"] = float(payload["cpu_s"])
+                    break
+                for stream, msg in payload:
+                    if stream == "video":
+                        stats.frames += 1
+                    yield stream, msg
+                    if gen is not None and stream == "boxes":
+                        yield from _run("generator", gen, stream, msg, stats)
+        finally:
+            stats.seconds = time.perf_counter() - self.t_start
+            stats.cpu_s["main"] = time.process_time() - c_start
+            if gen is not None:
+                gen.close()
+            self.close()
+
+    def close(self) -> None:
+        """Stop the child (if it still runs) and remove the socket's folder."""
+        import shutil
+        import subprocess
+
+        if self.pull.closed:
+            return
+        self.pull.close(0)
+        self.ctx.term()
+        if not self.done:  # stopped early (or it failed): nothing it still sends is wanted
+            self.child.kill()
+        try:
+            self.child.wait(2.0)
+        except subprocess.TimeoutExpired:
+            self.child.kill()
+            self.child.wait()
+        shutil.rmtree(self.run_dir, ignore_errors=True)
+
+
+def _chain_child(endpoint: str, source: FrameSource, clicks: list[Click],
+                 camera: dict[str, Any] | None, part_names: list[str] | None,
+                 use_depth: bool, parent_pid: int | None = None) -> None:
+    """The child of :func:`_replay_parallel`: the capture chain, one message per frame; it
+    exits by itself when the parent is gone."""
+    import pickle
+    import traceback
+
+    import zmq
+
+    from rt.runner import watch_parent
+
+    watch_parent(parent_pid)
+    ctx = zmq.Context(io_threads=1)
+    push = ctx.socket(zmq.PUSH)
+    push.linger = 10_000  # the end message must arrive
+    push.sndhwm = PARALLEL_AHEAD
+    push.connect(endpoint)
+
+    def send(kind: str, payload: Any) -> None:
+        bufs: list[pickle.PickleBuffer] = []
+        head = pickle.dumps((kind, payload), protocol=5, buffer_callback=bufs.append)
+        push.send_multipart([head, *(b.raw() for b in bufs)], copy=False)
+
+    stats = ReplayStats()
+    try:
+        batch: list[tuple[str, Any]] = []
+        for stream, msg in _capture_chain(_prefetched(source.frames()), clicks, camera=camera,
+                                          part_names=part_names, use_depth=use_depth,
+                                          stats=stats):
+            if stream == "video" and batch:
+                send("events", batch)
+                batch = []
+            batch.append((stream, msg))
+        if batch:
+            send("events", batch)
+        send("end", {"proc_ms": stats.proc_ms, "cpu_s": time.process_time()})
+    except BaseException:  # noqa: BLE001 - reported to the parent, which raises it
+        send("error", traceback.format_exc())
+    finally:
+        push.close()
+        ctx.term()
+
+
+def _prefetched(items: Iterator[Any], ahead: int = 4) -> Iterator[Any]:
+    """``items`` read by a thread of their own, up to ``ahead`` ahead: decoding (OpenCV
+    releases the GIL while it decodes) overlaps the capture chain's work on earlier frames.
+    The items and their order are unchanged; an exception is raised here, in order."""
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=ahead)
+    end = object()
+    stop = threading.Event()
+
+    def read() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        q.put((item, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put((end, None))
+        except BaseException as e:  # noqa: BLE001 - handed to the reading side
+            q.put((end, e))
+
+    thread = threading.Thread(target=read, name="decode", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item, error = q.get()
+            if item is end:
+                if error is not None:
+                    raise error
+                return
+            yield item
+    finally:
+        stop.set()
+
+
+def _chain_main() -> int:
+    """``python -m rt.offline``: the child of :func:`_replay_parallel` (its arguments come
+    pickled on stdin from the parent, never from anyone else)."""
+    import pickle
+    import sys
+
+    _chain_child(*pickle.loads(sys.stdin.buffer.read()))
+    return 0
 
 
 def source_frames(params: dict[str, Any], depth: bool = True) -> Iterator[VideoFrame]:
@@ -296,3 +585,9 @@ def recording_events(path: str | Path, report=None) -> Iterator[tuple[str, Any]]
 
     for rec in read_recording(path, report):
         yield rec.stream, rec.message
+
+
+if __name__ == "__main__":  # run the module's own (imported) copy: one set of classes
+    from rt.offline import _chain_main as main
+
+    raise SystemExit(main())

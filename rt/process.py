@@ -1,8 +1,9 @@
 """``dancingbox process RECORDING_OR_VIDEO``: the offline mode (as fast as the CPU allows).
 
 Input: a session recording (a folder of ``segment-*.dbrec``), a video file, an image folder,
-or an RGB-D folder (``--rgbd``). The frames go through the live stages' own code in one
-process (:func:`rt.offline.replay`), and ``--out`` receives ``boxes.npz``/``boxes.json``
+or an RGB-D folder (``--rgbd``). The frames go through the live stages' own code
+(:func:`rt.offline.replay`; on two cores the capture chain runs in a child process beside the
+generator, ``--workers``), and ``--out`` receives ``boxes.npz``/``boxes.json``
 (20 fps), ``preview.mp4`` and, when a generator model exists, ``skeleton.bvh``.
 
 Clicks: ``--clicks`` (frame 0's pixels), or for a recording the clicks it recorded.
@@ -37,6 +38,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_preview_argument(p)
     p.add_argument("--model-dir", default=None,
                    help="generator model folder (default models/weights/generator)")
+    p.add_argument("--workers", type=int, choices=(1, 2), default=None,
+                   help="processes: 2 runs the capture chain and the generator side by side "
+                   "on two cores (default when the machine has two), 1 in one process; the "
+                   "outputs are the same")
 
 
 def _recording_input(path: Path) -> tuple[list, dict[str, Any] | None, list[str], float,
@@ -56,8 +61,15 @@ def _recording_input(path: Path) -> tuple[list, dict[str, Any] | None, list[str]
 def run(args: argparse.Namespace) -> int:
     from capture.prompts import PromptError, parse_clicks
     from rt.control import CommandError, clicks_to_messages
-    from rt.offline import ReplayStats, render_session, replay, source_frames
-    from rt.recording import RecordingError, is_recording, read_recording
+    from rt.offline import (
+        CaptureChain,
+        FrameSource,
+        ReplayStats,
+        render_session,
+        replay,
+        usable_cores,
+    )
+    from rt.recording import RecordingError, is_recording
     from rt.sources import SourceConfigError, build_source, intrinsics_camera, known_camera
     from rt.stages.generator_stage import availability
 
@@ -73,11 +85,11 @@ def run(args: argparse.Namespace) -> int:
             rec_clicks, camera, rec_names, fps, session = _recording_input(src)
             if not clicks:
                 clicks, names = rec_clicks, rec_names
-            frames = (r.message for r in read_recording(src) if r.stream == "video")
+            frames = FrameSource(recording=str(src))
         else:
             params = {"source": "rgbd" if args.rgbd else "file", "path": str(src)}
             camera = known_camera(params)
-            frames = source_frames(params, depth=not args.no_depth)
+            frames = FrameSource(params, depth=not args.no_depth)
         camera = intrinsics_camera(args.intrinsics, camera)
         if not clicks:
             raise CommandError("no clicks: give --clicks 'name:x,y ...' (pixels of frame 0)")
@@ -86,16 +98,26 @@ def run(args: argparse.Namespace) -> int:
     except (PromptError, CommandError, SourceConfigError, RecordingError) as e:
         print(f"dancingbox process: {e}", file=sys.stderr)
         return 2
-    from capture.stability import StabilityReport
+    workers = getattr(args, "workers", None) or (2 if usable_cores() >= 2 else 1)
+    source: FrameSource | CaptureChain = frames
+    if workers == 2:  # the capture chain's process starts now: its start-up overlaps ours
+        source = CaptureChain(frames, clicks, camera=camera, part_names=names,
+                              use_depth=not args.no_depth)
+    try:
+        from capture.stability import StabilityReport
 
-    why = availability(args.model_dir)
-    stats = ReplayStats()
-    stability = StabilityReport(names)  # issue 17: the masks' stability report
-    events = replay(frames, clicks, camera=camera, part_names=names, generator=why is None,
-                    model_dir=args.model_dir, use_depth=not args.no_depth, stats=stats)
-    written = render_session(stability.tap(events), args.out, camera=camera, names=names, fps=fps,
-                             preview=not args.no_preview, preview_mode=args.preview,
-                             expect_skeleton=why is None)
+        why = availability(args.model_dir)
+        stats = ReplayStats()
+        stability = StabilityReport(names)  # issue 17: the masks' stability report
+        events = replay(source, clicks, camera=camera, part_names=names,
+                        generator=why is None, model_dir=args.model_dir,
+                        use_depth=not args.no_depth, stats=stats, workers=workers)
+        written = render_session(stability.tap(events), args.out, camera=camera, names=names,
+                                 fps=fps, preview=not args.no_preview,
+                                 preview_mode=args.preview, expect_skeleton=why is None)
+    finally:
+        if isinstance(source, CaptureChain):
+            source.close()
     track_ms = stats.proc_ms.get("track", [])
     report = {**stats.to_json(),
               **stability.to_json(sorted(track_ms)[len(track_ms) // 2] if track_ms else None),

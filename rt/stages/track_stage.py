@@ -234,8 +234,8 @@ class TrackWorker(Worker):
         if self.params.get("masks", True):
             lut = np.zeros(256, np.uint8)
             lut[1:9] = ids + 1
-            out.append(("masks", labels_to_message(lut[res.labels], res.frame_id,
-                                                   res.capture_ns, stamps)))
+            out.append(("masks", labels_to_message(res.labels, res.frame_id, res.capture_ns,
+                                                   stamps, lut=lut)))
         if res.boxes is not None:
             out.append(("boxes_cam", self._boxes(res.boxes, ids)))
         for ev in res.events:
