@@ -189,6 +189,9 @@ class CapturePipeline:
                 continue
             self.window.set_part(k, self.names[k], box.lo, box.hi)
             self.fitter.anchor(k, self.tracker, depth)
+        if depth is None:  # monocular: the puppet model's starting boxes
+            for k in self.fitter.settle(labels, self.tracker):
+                self.window.set_part(k, self.names[k], self.parts[k].lo, self.parts[k].hi)
         self._labels = labels
         ms = [Measurement(p.world_from_part, 1.0) if p is not None and k in seeds else None
               for k, p in enumerate(self.parts)]

@@ -73,3 +73,42 @@ def test_monocular_box_starts_from_its_outline_and_holds_it() -> None:
     assert errs[0] < 10.0 and max(errs) < 10.0
     old = _mono_box1_errors(FitConfig(outline_init=None, silhouette=None))
     assert old[0] > 20.0 and np.mean(old) > 2 * np.mean(errs)
+
+
+def _mono_upper4_error(fit) -> float:  # noqa: ANN001 - a FitConfig
+    """Mean orientation error (deg) of the four monocular boxes of the upper4 scene over its
+    first 45 frames."""
+    from capture.eval import _clicks, box_rot_err_deg
+    from capture.pipeline import CapturePipeline, PipelineConfig
+    from capture.scene.puppet import ProceduralPuppet
+    from capture.sources.synthetic import SyntheticScene
+    from models.geometry import box_to_corners
+
+    scene = SyntheticScene(ProceduralPuppet("upper4"), seed=4)
+    pipe = CapturePipeline(PipelineConfig(use_depth=False, fit=fit,
+                                          world_from_camera=scene.world_from_camera.copy()))
+    f = scene.render(0)
+    prompts = _clicks(f.gt.labels, scene.part_names)
+    order = [scene.part_names.index(p.name) for p in prompts.parts]
+    pipe.prompt(prompts, f)
+    errs = []
+    for i in range(1, 45):
+        f = scene.render(i)
+        pipe.process(f)
+        for j, k in enumerate(order):
+            b = pipe.parts[j]
+            centre = b.world_from_part[:3, :3] @ ((b.lo + b.hi) / 2) + b.world_from_part[:3, 3]
+            corners = box_to_corners(centre, b.world_from_part[:3, :3], b.half)
+            errs.append(box_rot_err_deg(corners, f.gt.world_from_part[k], f.gt.half_extents[k]))
+    return float(np.mean(errs))
+
+
+def test_puppet_model_turns_touching_parts_right() -> None:
+    """Four touching parts without depth: with the puppet model (upright body turned to its
+    outline, limbs turned with it and swung to their masks) the boxes come far closer to the
+    truth than each part on its own (mid-plane box and PnP)."""
+    from capture.fitting import FitConfig
+
+    model = _mono_upper4_error(FitConfig())
+    alone = _mono_upper4_error(FitConfig(articulate=False))
+    assert model < 20.0 and model < 0.7 * alone
