@@ -168,6 +168,7 @@ class FitConfig:
     join_limbs: bool = True  # the root's heading from its limbs' outlines too
     root_steer: float = 0.5  # per frame, the root turns this share towards its outline's box
     root_steer_max_deg: float = 30.0  # ... when that is at most this far
+    root_steer_every: int = 1  # ... every this many frames (its outline search: ~7 ms CPU)
     contact_min_px: int = 6  # mask pixels of two parts this close (3 px) make them neighbours
     redetect_margin_px: float = 0.3
     redetect_size: float = 1.6  # ... and with each sorted half extent within this factor
@@ -468,6 +469,7 @@ class PartFitter:
             return []
         self.parent = self._tree(labels)
         cam_from_world = invert_transform(self.world_from_camera)
+        labels, kmat = self._crop(labels)
         changed = []
         for k in [k for k, p in enumerate(self.parent) if p < 0] + self._order():
             box = self.parts[k]
@@ -479,18 +481,17 @@ class PartFitter:
             if z <= 0.05:
                 continue
             if self.parent[k] < 0:
-                got = self._upright(k, labels, z, cam_from_world)
+                got = self._upright(k, labels, kmat, z, cam_from_world)
             else:
                 par = self.parts[self.parent[k]]
                 rot = cam_from_world[:3, :3] @ par.world_from_part[:3, :3]
-                got = box_fit_at(self.intr.matrix, mask, rot, z, self.cfg.outline_init,
-                                 self.cfg.silhouette)
+                got = box_fit_at(kmat, mask, rot, z, self.cfg.outline_init, self.cfg.silhouette)
                 if got is not None and _limb_axis(got.half, self.cfg.limb_ratio) is not None:
                     swung = self._swing(rot, _limb_axis(got.half, self.cfg.limb_ratio),
-                                        got.pose[:3, 3], mask)
+                                        got.pose[:3, 3], mask, kmat)
                     if swung is not None:
-                        got = box_fit_at(self.intr.matrix, mask, swung, z,
-                                         self.cfg.outline_init, self.cfg.silhouette)
+                        got = box_fit_at(kmat, mask, swung, z, self.cfg.outline_init,
+                                         self.cfg.silhouette)
             if got is None:
                 continue
             box.world_from_part = self.world_from_camera @ got.pose
@@ -500,14 +501,25 @@ class PartFitter:
         self._remember_rel()
         return changed
 
-    def _upright(self, k: int, labels: np.ndarray, z: float, cam_from_world: np.ndarray
-                 ) -> OutlineBox | None:
+    def _crop(self, labels: np.ndarray, margin_px: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        """(labels over the parts' bounding box + margin_px, the intrinsics matrix (3, 3) of
+        that crop): the puppet model's mask work at a fraction of the image."""
+        x, y, w, h = cv2.boundingRect(labels)
+        x0, y0 = max(x - margin_px, 0), max(y - margin_px, 0)
+        kmat = self.intr.matrix.copy()
+        kmat[0, 2] -= x0
+        kmat[1, 2] -= y0
+        return labels[y0:y + h + margin_px, x0:x + w + margin_px], kmat
+
+    def _upright(self, k: int, labels: np.ndarray, kmat: np.ndarray, z: float,
+                 cam_from_world: np.ndarray) -> OutlineBox | None:
         """Root k's upright box from its outline (and its limbs': ``join_limbs``) at camera
-        depth z (:func:`capture.silhouette.upright_outline_box`)."""
+        depth z (:func:`capture.silhouette.upright_outline_box`); labels and kmat (3, 3) of
+        one image or crop."""
         mask = labels == k + 1
         joined = [self._joined(j, labels, cam_from_world) for j, p in enumerate(self.parent)
                   if p == k] if self.cfg.join_limbs else []
-        return upright_outline_box(self.intr.matrix, mask, z, cam_from_world[:3, :3],
+        return upright_outline_box(kmat, mask, z, cam_from_world[:3, :3],
                                    self.cfg.outline_init, (labels > 0) & ~mask,
                                    self.cfg.silhouette,
                                    joined=[j for j in joined if j is not None])
@@ -520,6 +532,7 @@ class PartFitter:
         give the turn from frame to frame, the outline holds the heading against their drift
         (and against a wrong start). Its tracks are re-anchored on the turned box."""
         cam_from_world = invert_transform(self.world_from_camera)
+        labels, kmat = self._crop(labels)
         for k, p in enumerate(self.parent):
             box = self.parts[k]
             if p >= 0 or k not in self.parent or meas[k] is None or box is None:
@@ -527,7 +540,7 @@ class PartFitter:
             mid = (box.lo + box.hi) / 2
             cam = cam_from_world @ meas[k].pose
             z = float((cam @ np.append(mid, 1.0))[2])
-            got = self._upright(k, labels, z, cam_from_world) if z > 0.05 else None
+            got = self._upright(k, labels, kmat, z, cam_from_world) if z > 0.05 else None
             if got is None:
                 continue
             r = cam[:3, :3]
@@ -575,17 +588,20 @@ class PartFitter:
             return None
         return vec[:, 1]
 
-    def _swing(self, rot: np.ndarray, axis: int, centre: np.ndarray, mask: np.ndarray
-               ) -> np.ndarray | None:
+    def _swing(self, rot: np.ndarray, axis: int, centre: np.ndarray, mask: np.ndarray,
+               kmat: np.ndarray) -> np.ndarray | None:
         """The rotation rot (3, 3) camera_from_part turned without twist so that its axis
         ``axis`` lies in the plane of the camera centre and the mask's major axis (through
         the part's centre (3,) camera): the 3D direction nearest to the old one that images
-        along the mask. None when the mask is not elongated enough (limb_mask_ratio)."""
+        along the mask (kmat (3, 3): the intrinsics of the mask's image or crop). None when
+        the mask is not elongated enough (limb_mask_ratio)."""
         major = self._major_axis(mask)
         if major is None:
             return None
-        px = project_points(self.intr.matrix, centre[None])[0]
-        rays = pixels_to_rays(self.intr, np.stack([px, px + 10.0 * major]))
+        px = project_points(kmat, centre[None])[0]
+        ends = np.stack([px, px + 10.0 * major])
+        rays = np.concatenate([(ends - kmat[:2, 2]) / [kmat[0, 0], kmat[1, 1]],
+                               np.ones((2, 1))], axis=1)
         n = np.cross(rays[0], rays[1])
         n /= max(np.linalg.norm(n), 1e-12)
         a = rot[:, axis]
@@ -612,6 +628,7 @@ class PartFitter:
         rotation in the parent's frame from the last frame), swung to its mask's direction;
         its box centre stays where its own fit put it and its tracks are re-anchored."""
         cam_from_world = invert_transform(self.world_from_camera)
+        labels, kmat = self._crop(labels)
         for k in self._order():
             p = self.parent[k]
             box = self.parts[k]
@@ -625,7 +642,7 @@ class PartFitter:
             centre_w = (meas[k].pose @ mid)[:3]
             rot = cam_from_world[:3, :3] @ r_world
             swung = self._swing(rot, axis, (cam_from_world @ np.append(centre_w, 1.0))[:3],
-                                labels == k + 1)
+                                labels == k + 1, kmat)
             r_world = self.world_from_camera[:3, :3] @ (rot if swung is None else swung)
             box.world_from_part = meas[k].pose
             pose = self._turn(k, tracker, make_transform(r_world, centre_w - r_world @ mid[:3]))
@@ -681,7 +698,7 @@ class PartFitter:
                 for k in [k for k in self._pending if self._boxed_span[k] > 0]:
                     del self._pending[k]
             if self.cfg.articulate:
-                if self.cfg.root_steer > 0:
+                if self.cfg.root_steer > 0 and self.frame_no % self.cfg.root_steer_every == 0:
                     self._steer_root(tracker, labels, meas)
                 self._articulate(tracker, labels, meas)
             self._keep_together(meas)

@@ -566,6 +566,9 @@ def better_outline_box(k: np.ndarray, mask: np.ndarray, camera_from_part: np.nda
     return (got.pose, got.half) if got.score < now - margin_px and not got.flat else None
 
 
+_YAW_CACHE: dict[float, np.ndarray] = {}
+
+
 def upright_outline_box(k: np.ndarray, mask: np.ndarray, depth_m: float,
                         camera_from_world_r: np.ndarray, cfg: OutlineInitConfig,
                         others: np.ndarray | None = None, lock: SilhouetteConfig | None = None,
@@ -582,15 +585,18 @@ def upright_outline_box(k: np.ndarray, mask: np.ndarray, depth_m: float,
     turned like it (a puppet's limbs hang from its body): their own outlines' squared support
     residuals are pooled with its own (per support direction). camera_from_world_r: (3, 3).
     None when the own outline is too short."""
-    from models.geometry import axis_angle_to_matrix
-
     lock = lock or SilhouetteConfig()
     prep = _support(mask, others, cfg, lock)
     if prep is None:
         return None
-    yaws = np.deg2rad(np.arange(0.0, 90.0, step_deg))
-    rots = np.einsum("ij,njk->nik", camera_from_world_r,
-                     np.stack([axis_angle_to_matrix(np.array([0.0, y, 0.0])) for y in yaws]))
+    if step_deg not in _YAW_CACHE:
+        yaws = np.deg2rad(np.arange(0.0, 90.0, step_deg))
+        c, s = np.cos(yaws), np.sin(yaws)
+        turn = np.zeros((len(yaws), 3, 3))
+        turn[:, 0, 0], turn[:, 0, 2], turn[:, 1, 1] = c, s, 1.0
+        turn[:, 2, 0], turn[:, 2, 2] = -s, c
+        _YAW_CACHE[step_deg] = turn  # about world +Y
+    rots = np.einsum("ij,njk->nik", camera_from_world_r, _YAW_CACHE[step_deg])
     sse = np.zeros(len(rots))
     for m, oth, z in [(mask, others, depth_m), *joined]:
         got = prep if m is mask else _support(m, oth, cfg, lock)

@@ -126,7 +126,7 @@ def test_limb_swings_to_its_mask_without_twist() -> None:
     mask = np.zeros((480, 640), np.uint8)
     a, b = px - 30 * d2, px + 30 * d2
     cv2.line(mask, tuple(np.round(a).astype(int)), tuple(np.round(b).astype(int)), 1, 7)
-    swung = fit._swing(rot, 1, centre, mask > 0)
+    swung = fit._swing(rot, 1, centre, mask > 0, INTR.matrix)
     assert swung is not None
     uv = project_points(INTR.matrix, np.stack([centre, centre + 0.02 * swung[:, 1]]))
     img = (uv[1] - uv[0]) / np.linalg.norm(uv[1] - uv[0])
@@ -136,4 +136,4 @@ def test_limb_swings_to_its_mask_without_twist() -> None:
     assert abs(axis / np.linalg.norm(axis) @ rot[:, 1]) < 1e-6
     round_mask = np.zeros((480, 640), np.uint8)
     cv2.circle(round_mask, tuple(np.round(px).astype(int)), 20, 1, -1)
-    assert fit._swing(rot, 1, centre, round_mask > 0) is None  # no direction to swing to
+    assert fit._swing(rot, 1, centre, round_mask > 0, INTR.matrix) is None  # no direction
