@@ -226,3 +226,49 @@ def test_a_colour_the_part_only_learnt_later_does_not_join_it() -> None:
         if rare_frac:
             assert iou(labels == 1, truth == 1) > 0.9
     assert leaks[1] < 0.05 < 0.5 < leaks[0]
+
+
+def _lit_cushion() -> tuple[np.ndarray, np.ndarray]:
+    """A cushion-like rect larger than the prompt's crop around a click, lit from one side:
+    its colour runs from light lilac to deep purple, far beyond what a disk at the click
+    samples. -> (image, truth (H, W) bool)."""
+    x, w = 150, 340
+    scene = MovingRects([(x, 110, w, 260, (200, 160, 200), (0, 0))], seed=5)
+    img, truth = scene.frame(0)
+    ramp = np.ones(640, np.float32)
+    ramp[x:x + w] = np.linspace(1.15, 0.5, w)  # light -> dark across the cushion
+    lit = np.clip(img.astype(np.float32) * ramp[None, :, None], 0, 255).astype(np.uint8)
+    return np.where((truth > 0)[..., None], lit, img), truth == 1
+
+
+def test_one_click_on_a_large_unevenly_lit_object_takes_most_of_it() -> None:
+    # the default prompt crop (the click's surroundings) lies inside the object and the
+    # click's colour sample covers one shade: GrabCut takes in the object's other shades, the
+    # crop grows where they reach its sides, and the object's interior is the part's marker
+    img, truth = _lit_cushion()
+    click = {0: np.array([[320.0, 240.0]])}
+    got = {}
+    for name, cfg in (("off", AppearanceConfig(prompt_regrow=0, grabcut_iters=0)),
+                      ("no regrow", AppearanceConfig(prompt_regrow=0)),
+                      ("on", AppearanceConfig())):
+        got[name] = iou(AppearanceSegmenter(cfg).prompt(img, click) == 1, truth)
+    assert got["on"] > 0.72 and got["on"] > got["no regrow"] + 0.05, got
+    assert got["off"] < 0.3, got
+
+
+def test_the_prompt_crop_does_not_grow_around_a_small_object() -> None:
+    # a small part well inside the view: its region does not reach the crop's sides, the crop
+    # stays the clicks' surroundings (the work resolution stays fine for small objects)
+    scene = MovingRects(RECTS)
+    img, truth = scene.frame(0)
+    rois = []
+    for regrow in (0, 2):
+        seg = AppearanceSegmenter(AppearanceConfig(prompt_regrow=regrow))
+        seen = []
+        orig = seg._prepare
+        seg._prepare = lambda image, roi, orig=orig, seen=seen: seen.append(roi) or orig(image,
+                                                                                          roi)
+        labels = seg.prompt(img, _seeds(scene))
+        rois.append(seen[-1])
+        assert min(iou(labels == k + 1, truth == k + 1) for k in range(2)) > 0.85
+    assert rois[0] == rois[1]
