@@ -12,6 +12,7 @@ and boxes beside the generated skeleton in 3D, frame-synchronous).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from collections.abc import Iterable, Iterator
@@ -138,26 +139,34 @@ def _generator(part_names: list[str] | None, model_dir: str | None) -> Worker:
     return gen
 
 
+def _box_stage() -> Worker:
+    from rt.stages.box_stage import BoxWorker
+
+    box = BoxWorker()
+    box.open(WorkerContext("box", dict(box.params), offline=True))
+    return box
+
+
 def _capture_chain(frames: Iterable[VideoFrame], clicks: list[Click], *,
                    camera: dict[str, Any] | None, part_names: list[str] | None,
-                   use_depth: bool, stats: ReplayStats) -> Iterator[tuple[str, Any]]:
-    """The track and box stages over ``frames``: every ``(stream, message)`` in order (the
-    generator, when there is one, takes each ``boxes`` message as it comes)."""
-    from rt.stages.box_stage import BoxWorker
+                   use_depth: bool, stats: ReplayStats,
+                   box: bool = True) -> Iterator[tuple[str, Any]]:
+    """The track stage and (``box``) the box stage over ``frames``: every
+    ``(stream, message)`` in order (the generator, when there is one, takes each ``boxes``
+    message as it comes). Without ``box`` the camera-rate boxes are not resampled here."""
     from rt.stages.track_stage import TrackWorker
 
     track = TrackWorker(camera=camera, part_names=part_names or [], use_depth=use_depth)
-    box = BoxWorker()
-    for name, w in (("track", track), ("box", box)):
-        w.open(WorkerContext(name, dict(w.params), offline=True))
+    track.open(WorkerContext("track", dict(track.params), offline=True))
+    boxes = _box_stage() if box else None
     for c in clicks:
         track.on_control(c)
 
     def boxed(items: list[tuple[str, DataMessage]]) -> Iterator[tuple[str, Any]]:
         for stream, msg in items:
             yield stream, msg
-            if stream == "boxes_cam":
-                yield from _run("box", box, stream, msg, stats)
+            if boxes is not None and stream == "boxes_cam":
+                yield from _run("box", boxes, stream, msg, stats)
 
     announced = camera is not None
     try:
@@ -176,7 +185,8 @@ def _capture_chain(frames: Iterable[VideoFrame], clicks: list[Click], *,
         yield from boxed([(s, m.with_stamp("track")) for s, m in track.flush()])
     finally:
         track.close()
-        box.close()
+        if boxes is not None:
+            boxes.close()
 
 
 # ------------------------------------------------------------------ two processes
@@ -189,29 +199,32 @@ CHILD_POLL_MS = 500
 
 
 class CaptureChain:
-    """The capture chain of :func:`replay` (decoding, the track stage, the 20 fps
-    resampling) in a child process, started at construction: :meth:`replay` then yields
-    every ``(stream, message)`` in the one-process order, with the generator run here.
+    """The capture chain of :func:`replay` (decoding and the track stage) in a child process,
+    started at construction: :meth:`replay` then yields every ``(stream, message)`` in the
+    one-process order, with the 20 fps resampling and the generator run here.
 
     The child (``python -m rt.offline``: it imports only what the chain needs, and exits by
     itself when this process is gone) sends one ZeroMQ message per camera frame over a
-    private ipc socket: that frame's ``(stream, message)`` list, pickled with its arrays as
-    out-of-band zero-copy parts (both ends are this program). ZeroMQ's own I/O threads move
-    the bytes, so neither side waits for the other's Python thread; the child blocks only
-    when it is :data:`PARALLEL_AHEAD` frames ahead. Both keep OpenCV's default thread pool:
-    on a busy machine a one-thread child gets a smaller share of the cores than the one
-    process did with OpenCV's two threads (measured at load 5-6: 44 s against 28-35 s for
-    the 10 s clip), and on an idle one its second thread uses what the generator leaves."""
+    private ipc socket: that frame's ``(stream, message)`` list as a msgpack header and each
+    array as a zero-copy part, rebuilt here through the message types' own constructors
+    (which validate; no pickle; the masks skip the wire codec's zlib, 1.7 ms a frame for
+    both sides: :func:`pack_events`). ZeroMQ's own I/O threads move the bytes, so neither
+    side waits for the other's Python thread; the child blocks only when it is
+    :data:`PARALLEL_AHEAD` frames ahead. Both keep OpenCV's default thread pool, as the one
+    process did: on an idle machine the child's second thread uses what the generator
+    leaves of the other core."""
 
     def __init__(self, source: FrameSource, clicks: list[Click], *,
                  camera: dict[str, Any] | None = None, part_names: list[str] | None = None,
                  use_depth: bool = True) -> None:
-        import pickle
         import subprocess
         import sys
         import tempfile
 
+        import msgpack
         import zmq
+
+        from rt.messages import encode_single
 
         self.t_start = time.perf_counter()
         self.run_dir = tempfile.mkdtemp(prefix="dbx-offline-")  # 0700: only this user
@@ -230,8 +243,11 @@ class CaptureChain:
         self.child = subprocess.Popen([sys.executable, "-m", "rt.offline"],
                                       stdin=subprocess.PIPE, env=env, start_new_session=True)
         try:
-            self.child.stdin.write(pickle.dumps((endpoint, source, clicks, camera, part_names,
-                                                 use_depth, os.getpid())))
+            self.child.stdin.write(msgpack.packb({
+                "endpoint": endpoint, "source": dataclasses.asdict(source),
+                "clicks": [encode_single(c) for c in clicks], "camera": camera,
+                "part_names": list(part_names or []), "use_depth": bool(use_depth),
+                "parent_pid": os.getpid()}, use_bin_type=True))
             self.child.stdin.close()
         except BrokenPipeError:
             pass  # it died at once: replay() says so
@@ -242,12 +258,11 @@ class CaptureChain:
                stats: ReplayStats | None = None) -> Iterator[tuple[str, Any]]:
         """Every ``(stream, message)`` of the chain, the generator's after each ``boxes``
         message (as :func:`replay`); closes the chain at the end."""
-        import pickle
-
         stats = stats if stats is not None else ReplayStats()
         stats.workers = 2
         c_start = time.process_time()
         gen = None
+        box = _box_stage()  # here: the child only tracks (the chain's longest step)
         try:
             gen = _generator(self.names, model_dir) if generator else None
             while True:
@@ -257,8 +272,7 @@ class CaptureChain:
                                            f"{self.child.returncode}) before the end of the "
                                            "frames")
                     continue
-                head, *bufs = self.pull.recv_multipart(copy=False)
-                kind, payload = pickle.loads(head.buffer, buffers=[b.buffer for b in bufs])
+                kind, payload = unpack_events(self.pull.recv_multipart(copy=False))
                 if kind == "error":
                     raise RuntimeError(f"the capture chain failed:\n{payload}")
                 if kind == "end":
@@ -271,11 +285,16 @@ class CaptureChain:
                     if stream == "video":
                         stats.frames += 1
                     yield stream, msg
-                    if gen is not None and stream == "boxes":
-                        yield from _run("generator", gen, stream, msg, stats)
+                    if stream != "boxes_cam":
+                        continue
+                    for out, boxes in _run("box", box, stream, msg, stats):
+                        yield out, boxes
+                        if gen is not None and out == "boxes":
+                            yield from _run("generator", gen, out, boxes, stats)
         finally:
             stats.seconds = time.perf_counter() - self.t_start
             stats.cpu_s["main"] = time.process_time() - c_start
+            box.close()
             if gen is not None:
                 gen.close()
             self.close()
@@ -302,9 +321,8 @@ class CaptureChain:
 def _chain_child(endpoint: str, source: FrameSource, clicks: list[Click],
                  camera: dict[str, Any] | None, part_names: list[str] | None,
                  use_depth: bool, parent_pid: int | None = None) -> None:
-    """The child of :func:`_replay_parallel`: the capture chain, one message per frame; it
+    """The child of :class:`CaptureChain`: the capture chain, one message per frame; it
     exits by itself when the parent is gone."""
-    import pickle
     import traceback
 
     import zmq
@@ -319,16 +337,14 @@ def _chain_child(endpoint: str, source: FrameSource, clicks: list[Click],
     push.connect(endpoint)
 
     def send(kind: str, payload: Any) -> None:
-        bufs: list[pickle.PickleBuffer] = []
-        head = pickle.dumps((kind, payload), protocol=5, buffer_callback=bufs.append)
-        push.send_multipart([head, *(b.raw() for b in bufs)], copy=False)
+        push.send_multipart(pack_events(kind, payload), copy=False)
 
     stats = ReplayStats()
     try:
         batch: list[tuple[str, Any]] = []
         for stream, msg in _capture_chain(_prefetched(source.frames()), clicks, camera=camera,
                                           part_names=part_names, use_depth=use_depth,
-                                          stats=stats):
+                                          stats=stats, box=False):
             if stream == "video" and batch:
                 send("events", batch)
                 batch = []
@@ -384,13 +400,75 @@ def _prefetched(items: Iterator[Any], ahead: int = 4) -> Iterator[Any]:
 
 
 def _chain_main() -> int:
-    """``python -m rt.offline``: the child of :func:`_replay_parallel` (its arguments come
-    pickled on stdin from the parent, never from anyone else)."""
-    import pickle
+    """``python -m rt.offline``: the child of :class:`CaptureChain` (its arguments come as
+    msgpack on stdin from the parent)."""
     import sys
 
-    _chain_child(*pickle.loads(sys.stdin.buffer.read()))
+    import msgpack
+
+    from rt.messages import decode_single
+
+    a = msgpack.unpackb(sys.stdin.buffer.read(), raw=False)
+    _chain_child(a["endpoint"], FrameSource(**a["source"]),
+                 [decode_single(c) for c in a["clicks"]], a["camera"], a["part_names"],
+                 a["use_depth"], a["parent_pid"])
     return 0
+
+
+def pack_events(kind: str, payload: Any) -> list[Any]:
+    """One message of the chain's link: ``kind`` ``events`` with a list of
+    ``(stream, message)`` (a DataMessage, or a plain map for ``camera``), or ``end`` /
+    ``error`` with a plain payload. Part 0 is msgpack: each message as its type's tag and
+    fields, every array field as (dtype, shape, part index); the arrays follow as zero-copy
+    parts. :func:`unpack_events` rebuilds the messages through their constructors."""
+    import msgpack
+    import numpy as np
+
+    if kind != "events":
+        return [msgpack.packb([kind, payload], use_bin_type=True)]
+    parts: list[Any] = []
+    items = []
+    for stream, msg in payload:
+        if not isinstance(msg, DataMessage):
+            items.append([stream, None, msg])
+            continue
+        fields: dict[str, Any] = {}
+        for f in dataclasses.fields(msg):
+            v = getattr(msg, f.name)
+            if isinstance(v, np.ndarray):
+                a = np.ascontiguousarray(v)
+                fields[f.name] = {"dtype": a.dtype.str, "shape": list(a.shape),
+                                  "part": len(parts) + 1}
+                parts.append(a.data)
+            else:
+                fields[f.name] = v
+        items.append([stream, type(msg).TAG, fields])
+    return [msgpack.packb([kind, items], use_bin_type=True), *parts]
+
+
+def unpack_events(frames: list[Any]) -> tuple[str, Any]:
+    """``(kind, payload)`` of a :func:`pack_events` message (zmq frames or buffers)."""
+    import msgpack
+    import numpy as np
+
+    from rt.messages import MESSAGE_TYPES
+
+    bufs = [getattr(f, "buffer", f) for f in frames]
+    kind, items = msgpack.unpackb(bufs[0], raw=False)
+    if kind != "events":
+        return kind, items
+    out = []
+    for stream, tag, fields in items:
+        if tag is None:
+            out.append((stream, fields))
+            continue
+        for name, v in fields.items():
+            if isinstance(v, dict) and set(v) == {"dtype", "shape", "part"}:
+                fields[name] = np.frombuffer(bufs[v["part"]], np.dtype(v["dtype"])).reshape(
+                    v["shape"])
+        fields["stamps"] = tuple(tuple(st) for st in fields.get("stamps", ()))
+        out.append((stream, MESSAGE_TYPES[tag](**fields)))
+    return kind, out
 
 
 def source_frames(params: dict[str, Any], depth: bool = True) -> Iterator[VideoFrame]:
