@@ -68,6 +68,10 @@ def add_arguments(p: argparse.ArgumentParser, *, overload: bool = True) -> None:
         p.add_argument("--overload", action="store_true",
                        help="synthetic source at 60 fps, 1280x720: faster than the graph "
                        "processes")
+        p.add_argument("--side-by-side", action="store_true",
+                       help="the normal run and then the --overload run, each --seconds, in "
+                       "this one command: both reports and the overload/normal ratio of the "
+                       "headline p50/p95/p99 (goal: p95 <= 1.25)")
     p.add_argument("--provider", choices=("auto", "cpu", "cuda"), default="auto",
                    help="onnxruntime execution provider for the generator (auto: CUDA when "
                    "this onnxruntime has it, else CPU)")
@@ -97,6 +101,17 @@ class Measured:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "side_by_side", False):
+        return run_side_by_side(args)
+    result = _measured(args)
+    if isinstance(result, int):
+        return result
+    write_outputs(result, args)
+    return 0
+
+
+def _measured(args: argparse.Namespace) -> dict[str, Any] | int:
+    """One run of the graph the flags describe: its summary printed, its report returned."""
     got = measure(args, lambda sup, watch: _stop_after(sup, watch, args.seconds))
     if isinstance(got, int):
         return got
@@ -104,7 +119,62 @@ def run(args: argparse.Namespace) -> int:
                           got.unavailable)
     print_summary(got.report, got.outputs, got.unavailable)
     _print_extra(result)
-    write_outputs(result, args)
+    return result
+
+
+#: The goal for the overload run's p95 against the normal run's (issue 18).
+OVERLOAD_GOAL = 1.25
+
+
+def side_by_side_ratio(normal: dict[str, Any], overload: dict[str, Any]) -> dict[str, Any]:
+    """overload / normal of the headline's p50, p95 and p99 (None where either has none)."""
+    key = f"glass_to_{normal['headline']}_ms"
+    a, b = normal.get(key) or {}, overload.get(key) or {}
+    out: dict[str, Any] = {}
+    for q in ("p50", "p95", "p99"):
+        x, y = a.get(q), b.get(q)
+        ok = a.get("n") and b.get("n") and x and x == x and y == y
+        out[q] = round(y / x, 3) if ok else None
+    out["goal_p95"] = OVERLOAD_GOAL
+    out["met"] = out["p95"] is not None and out["p95"] <= OVERLOAD_GOAL
+    return out
+
+
+def run_side_by_side(args: argparse.Namespace) -> int:
+    """``--side-by-side``: the normal run, then the overload run (the same flags otherwise),
+    one after the other on the same machine; ``--json`` gets both reports and their ratio,
+    the PNG both figures on one latency axis."""
+    import copy
+
+    from bench.plots import save_png, stack
+
+    if args.source != "synthetic":
+        return _fail("--side-by-side drives the synthetic source; drop --source")
+    results = []
+    for label, overload in (("normal", False), ("overload", True)):
+        a = copy.copy(args)
+        a.overload, a.side_by_side = overload, False
+        a.label = label if args.label is None else f"{args.label} {label}"
+        print(f"--- {a.label} ({args.seconds:g} s)", flush=True)
+        got = _measured(a)
+        if isinstance(got, int):
+            return got
+        results.append(got)
+    ratio = side_by_side_ratio(*results)
+    fmt = {q: "-" if ratio[q] is None else f"x{ratio[q]:.2f}" for q in ("p50", "p95", "p99")}
+    print(f"overload vs normal, glass-to-{results[0]['headline']}: p50 {fmt['p50']}, "
+          f"p95 {fmt['p95']}, p99 {fmt['p99']} (goal p95 <= x{OVERLOAD_GOAL:g}: "
+          f"{'met' if ratio['met'] else 'not met'})")
+    out = Path(args.json)
+    png = Path(args.png) if args.png else out.with_suffix(".png")
+    doc = {"benchmark": "latency_side_by_side", "ratio": ratio, "png": str(png),
+           "normal": results[0], "overload": results[1]}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1))
+    top = args.plot_max_ms or max(
+        (ms for r in results for _, ms in r["timeline"] if ms == ms), default=100.0)
+    save_png(stack([run_figure(r, top) for r in results]), png)
+    print(f"wrote {out} and {png}")
     return 0
 
 
@@ -150,7 +220,8 @@ def measure(args: argparse.Namespace, clock: Callable[[Any, dict[str, Any]], Non
     stages = standard_stages(src, camera=camera, part_names=names, generator=why is None,
                              model_dir=args.model_dir, depth=not args.no_depth,
                              window_delay=args.window_delay,
-                             every_frame=args.track_every_frame)
+                             every_frame=args.track_every_frame,
+                             max_side=getattr(args, "track_max_side", None))
     outputs = ["skeleton"] if why is None else ["boxes"]
     unavailable = {} if why is None else {"skeleton": why}
     watch: dict[str, Any] = {}

@@ -9,7 +9,9 @@
 The track stage (kind ``track_boxes``) also resamples its camera-rate boxes onto the
 generator's 20 fps grid, which a separate ``box`` stage did before: on a 2-core machine every
 process on the way to the skeleton is one more wake-up to wait for, and one more message hop.
-It skips the camera frames the grid does not need (two in three are processed at 30 fps in).
+It skips the camera frames the grid does not need (two in three are processed at 30 fps in),
+and tracks frames whose long side is above 640 px downscaled to it (``--track-max-side``;
+clicks, tracks and masks stay in the camera's pixels).
 A ``--config`` that defines its own ``box`` stage gets the plain ``track`` kind instead.
 
 Sockets (ipc in a private run dir, or tcp on 127.0.0.1 with ``--transport tcp``): one PUB
@@ -75,6 +77,10 @@ def add_graph_arguments(p: argparse.ArgumentParser) -> None:
                    "grid needs, two in three at 30 fps, which leaves the CPU time of the "
                    "third to the generator; every frame tracks fast motion better when the "
                    "CPU has room for it)")
+    p.add_argument("--track-max-side", type=int, default=None, metavar="PX",
+                   help="track camera frames whose long side is above PX downscaled to it "
+                   "(default 640: a 1280x720 camera costs the track stage what a 640x480 one "
+                   "does; 0: track the native frames)")
     from rt.web.launch import add_web_arguments
 
     add_web_arguments(p)  # --web [HOST:]PORT, --https [DIR]: the web preview (rt/web)
@@ -125,11 +131,13 @@ def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
                     part_names: list[str], generator: bool, model_dir: str | None = None,
                     record: dict[str, Any] | None = None, bvh: str | None = None,
                     depth: bool = True, window_delay: int | None = None,
-                    every_frame: bool = False) -> list[StageConfig]:
+                    every_frame: bool = False, max_side: int | None = None) -> list[StageConfig]:
     track: dict[str, Any] = {"camera": camera, "part_names": part_names, "use_depth": depth,
                              "fps": BOX_FPS, "skip": not every_frame}
     if window_delay is not None:
         track["window_delay"] = window_delay
+    if max_side is not None:  # rt.stages.track_stage.MAX_SIDE otherwise
+        track["max_side"] = max_side
     stages = [
         StageConfig("capture", "capture", {**source, "depth": depth, "realtime": True}),
         # the box stage's resampling runs in the track process (kind track_boxes), which

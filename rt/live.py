@@ -160,7 +160,8 @@ def run(args: argparse.Namespace) -> int:
     stages = standard_stages(src, camera=camera, part_names=names, generator=why is None,
                              model_dir=args.model_dir, record=record, bvh=args.bvh,
                              depth=not args.no_depth, window_delay=args.window_delay,
-                             every_frame=args.track_every_frame)
+                             every_frame=args.track_every_frame,
+                             max_side=getattr(args, "track_max_side", None))
     unavailable = {} if why is None else {"skeleton": why}
     outputs = ["skeleton"] if why is None else ["boxes"]
     from rt.web.launch import WebError, web_from_args

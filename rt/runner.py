@@ -221,8 +221,8 @@ class StageProcess:
         if self.curve is not None and spec.outputs:
             self.auth = start_authenticator(self.ctx, self.curve)
         for stream, ep in spec.outputs.items():
-            self.outlets[stream] = Outlet(stream, open_socket(
-                self.ctx, zmq.PUB, ep, bind=True, curve=self.curve,
+            self.outlets[stream] = Outlet(stream, open_socket(  # XPUB: see Outlet
+                self.ctx, zmq.XPUB, ep, bind=True, curve=self.curve,
                 allow_remote=spec.allow_remote, hwm=int(spec.out_hwm.get(stream, spec.hwm))))
         for stream, ep in spec.inputs.items():
             self.inlets[stream] = Inlet(stream, open_socket(
@@ -255,6 +255,7 @@ class StageProcess:
              + (self.control.rejected if self.control else 0),
              "received": sum(i.received for i in self.inlets.values()),
              "sent": sum(o.sent for o in self.outlets.values()),
+             "unsubscribed": sum(o.unsubscribed for o in self.outlets.values()),
              "errors": self.errors}
         for k, v in self.worker.counters().items():
             c[k] = int(v)

@@ -242,13 +242,44 @@ def open_socket(ctx: zmq.Context, kind: int, endpoint: str, *, bind: bool,
 
 @dataclass
 class Outlet:
-    """A PUB socket publishing one stream. Sends never block (PUB drops at the HWM)."""
+    """A PUB or XPUB socket publishing one stream. Sends never block (PUB drops at the HWM).
+
+    On an XPUB socket (the stages' outlets, :mod:`rt.runner`) the outlet follows whether
+    anyone subscribes (libzmq passes the first subscription and the last unsubscription up,
+    also when a subscriber's process dies) and, while no one does, does not encode the
+    message at all: the track stage's masks (zlib, about 1 ms a frame at 640x480) and tracks
+    cost nothing on the way to the skeleton unless a recorder, the web preview or an observer
+    reads them. Such messages are counted in ``unsubscribed``, not in ``sent``."""
 
     name: str
     sock: zmq.Socket
     sent: int = 0
+    unsubscribed: int = 0
+    subscribed: bool | None = None  # XPUB: anyone subscribed; None: PUB (always sends)
+
+    def __post_init__(self) -> None:
+        if self.sock.type == zmq.XPUB and self.subscribed is None:
+            self.subscribed = False
+
+    def wanted(self) -> bool:
+        """Whether a message sent now reaches a subscriber (PUB: always assumed)."""
+        if self.subscribed is None:
+            return True
+        while True:
+            try:
+                event = self.sock.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+            if event[:1] == b"\x01":
+                self.subscribed = True
+            elif event[:1] == b"\x00":
+                self.subscribed = False
+        return self.subscribed
 
     def send(self, msg: Message) -> None:
+        if not self.wanted():
+            self.unsubscribed += 1
+            return
         self.sock.send_multipart(encode(msg), copy=False)
         self.sent += 1
 

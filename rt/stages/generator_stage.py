@@ -15,7 +15,8 @@ SkeletonFrame copies that box frame's ``capture_ns`` and stamps, so glass-to-ske
 includes any frames the generator holds back (its ``hop``).
 
 The generator needs every frame of its 20 fps timeline, so the input policy is ``all``; to
-keep latency bounded anyway, box frames older than ``max_age_ms`` on arrival are dropped and
+keep latency bounded anyway, box frames that waited more than ``max_age_ms`` since the stage
+before published them (their last stamp; since capture when they carry none) are dropped and
 counted (``dropped_stale``), and live, the frames that arrive together (a backlog after a slow
 window) are queued with ``push(..., generate=False)`` and answered by one window in ``tick``
 (``gen.flush()``; counters ``pushed`` frames in, ``windows`` generated) instead of one window
@@ -142,7 +143,12 @@ class GeneratorWorker(Worker):
     def process(self, stream: str, msg: DataMessage) -> Iterable[Emit]:
         if not isinstance(msg, BoxFrame):
             return ()
-        if not self.ctx.offline and time.monotonic_ns() - msg.capture_ns > self.max_age_ns:
+        # age in this stage's queue: since the stage before published it (its last stamp),
+        # not since the glass -- a late frame from a slow track stage is still the newest
+        # pose there is (newest-wins sheds that upstream); refusing it left no skeleton at
+        # all on a starved machine
+        sent = msg.stamps[-1][1] if msg.stamps else msg.capture_ns
+        if not self.ctx.offline and time.monotonic_ns() - sent > self.max_age_ns:
             self.stats["dropped_stale"] += 1
             return ()
         self.recent[(msg.frame_id, msg.capture_ns)] = msg.stamps

@@ -29,7 +29,8 @@ its first frame with them, so tracking resumes without new clicks.
 Params: ``camera`` (:mod:`rt.sources` camera map, e.g. the synthetic scene's), ``part_names``
 (names of the UI's part indices, for messages), ``segmenter_model`` / ``tracker_model`` /
 ``depth_model`` (optional ONNX files), ``use_depth`` (true), ``window_delay`` (frames),
-``masks`` (true), ``ring`` (30 frames).
+``masks`` (true), ``ring`` (30 frames), ``max_side`` (:data:`MAX_SIDE`: live, larger frames
+are tracked downscaled; clicks, tracks, masks and the snapshot stay in the camera's pixels).
 """
 
 from __future__ import annotations
@@ -59,6 +60,12 @@ from rt.stages.convert import (
 from rt.worker import Emit, Input, Worker, WorkerContext
 
 SNAPSHOT_POINTS = 3
+#: Live, a camera frame whose long side is above this many pixels is tracked downscaled to it
+#: (param ``max_side``; 0: native size). The capture chain's work grows with the pixels: a
+#: 1280x720 frame costs the track stage about three 640x480 frames' time, more than the
+#: 20 fps budget, so at that size every frame would wait for the one before it. Offline
+#: replay always tracks the native frames.
+MAX_SIDE = 640
 LOG_FIRST = 5  # repeated problems (non-finite boxes): log the first few, then every 100th
 
 
@@ -77,6 +84,8 @@ class TrackWorker(Worker):
         self.pipe = None
         self.part_ids: list[int] = []  # pipeline index -> UI part index
         self.last_frame_id = -1
+        self.scale = 1.0  # tracked pixels per camera pixel (live frames above max_side)
+        self.native_size: tuple[int, int] | None = None  # the camera's (width, height)
         self.steps: dict[str, list[float]] = {}  # pipeline step -> wall ms per frame
         self.stats = {"unprompted": 0, "stale_clicks": 0, "negative_clicks": 0,
                       "bad_clicks": 0, "warnings": 0, "prompts": 0, "nonfinite_boxes": 0}
@@ -145,6 +154,8 @@ class TrackWorker(Worker):
     def _prompt(self, clicks: list[tuple[int, float, float]], frame) -> Any:  # noqa: ANN001
         from capture.prompts import PromptError
 
+        if self.scale != 1.0:  # the UI's clicks are camera pixels
+            clicks = [(p, x * self.scale, y * self.scale) for p, x, y in clicks]
         prompts, parts = self._prompts(clicks)
         try:
             if not prompts.parts:
@@ -211,11 +222,28 @@ class TrackWorker(Worker):
 
         intr, wfc = camera_from_dict(self.camera)
         frame = message_to_frame(msg, intr, wfc)
+        self.native_size = (msg.width, msg.height)
+        self.scale = self._scale_for(msg.width, msg.height)
+        if self.scale != 1.0:
+            frame = _downscaled(frame, self.scale)
         self.ring[msg.frame_id] = (msg.stamps, frame)
         while len(self.ring) > self.ring_size:
             self.ring.popitem(last=False)
         self.last_frame_id = msg.frame_id
         return frame
+
+    def _scale_for(self, width: int, height: int) -> float:
+        """Tracked pixels per camera pixel for a frame of this size (1 offline, or when
+        ``max_side`` is 0 or not exceeded)."""
+        limit = int(self.params.get("max_side", MAX_SIDE) or 0)
+        if self.ctx is None or self.ctx.offline or limit <= 0 or max(width, height) <= limit:
+            return 1.0
+        from rt.sources import camera_from_dict
+
+        intr = camera_from_dict(self.camera)[0]
+        if intr is not None and not (intr.width and intr.height):
+            return 1.0  # intrinsics of no stated size cannot be scaled with the image
+        return limit / max(width, height)
 
     def take_steps(self) -> dict[str, list[float]]:
         """The pipeline's per-step wall times (``CaptureResult.stage_ms``: track, segment,
@@ -228,13 +256,19 @@ class TrackWorker(Worker):
         stamps = self.ring.get(res.frame_id, ((), None))[0]
         tracks = res.tracks
         part_ids = ids[np.clip(tracks.part_ids, 0, 7)] if len(tracks.part_ids) else tracks.part_ids
+        points = tracks.points if self.scale == 1.0 else tracks.points / self.scale
         out: list[Emit] = [("tracks", tracks_to_message(
-            type(tracks)(tracks.points, part_ids, tracks.visible, tracks.ids),
+            type(tracks)(points, part_ids, tracks.visible, tracks.ids),
             res.frame_id, res.capture_ns, stamps))]
         if self.params.get("masks", True):
             lut = np.zeros(256, np.uint8)
             lut[1:9] = ids + 1
-            out.append(("masks", labels_to_message(res.labels, res.frame_id, res.capture_ns,
+            labels = res.labels
+            if self.scale != 1.0 and self.native_size is not None:  # the camera's pixels
+                import cv2
+
+                labels = cv2.resize(labels, self.native_size, interpolation=cv2.INTER_NEAREST)
+            out.append(("masks", labels_to_message(labels, res.frame_id, res.capture_ns,
                                                    stamps, lut=lut)))
         if res.boxes is not None:
             out.append(("boxes_cam", self._boxes(res.boxes, ids)))
@@ -282,7 +316,7 @@ class TrackWorker(Worker):
         part_ids: dict[str, int] = {}
         for k, name in enumerate(self.pipe.names):
             sel = (tr.part_ids == k) & tr.visible
-            pts = np.asarray(tr.points[sel], float)
+            pts = np.asarray(tr.points[sel], float) / self.scale  # camera pixels
             if len(pts) == 0:
                 continue
             med = np.median(pts, axis=0)
@@ -294,11 +328,35 @@ class TrackWorker(Worker):
         state: dict[str, Any] = {"frame_id": self.last_frame_id, "parts": parts,
                                  "part_ids": part_ids}
         if self.pipe.intrinsics is not None:
-            state["camera"] = camera_to_dict(self.pipe.intrinsics, self.pipe.world_from_camera)
+            intr = self.pipe.intrinsics
+            if self.scale != 1.0 and self.native_size is not None:  # the camera's own size
+                from capture.calibration import fit_to_size
+
+                intr = fit_to_size(intr, *self.native_size)
+            state["camera"] = camera_to_dict(intr, self.pipe.world_from_camera)
         return state
 
     def counters(self) -> dict[str, int]:
         return dict(self.stats)
+
+
+def _downscaled(frame, scale: float):  # noqa: ANN001, ANN202 - CapturedFrame in and out
+    """``frame`` resized by ``scale`` (< 1): the image by area averaging, depth by the nearest
+    sample (no mixing of near and far), intrinsics scaled with the image."""
+    import dataclasses
+
+    import cv2
+
+    from capture.calibration import fit_to_size
+
+    h, w = frame.image.shape[:2]
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    depth = None if frame.depth is None else cv2.resize(frame.depth, size,
+                                                         interpolation=cv2.INTER_NEAREST)
+    intr = None if frame.intrinsics is None else fit_to_size(frame.intrinsics, *size)
+    return dataclasses.replace(frame, image=cv2.resize(frame.image, size,
+                                                       interpolation=cv2.INTER_AREA),
+                               depth=depth, intrinsics=intr)
 
 
 class TrackBoxWorker(TrackWorker):

@@ -86,3 +86,29 @@ def test_bad_source_settings_fail_clearly(capsys: pytest.CaptureFixture[str],
                          str(tmp_path / "x.json")]) == 2
             assert "no CUDAExecutionProvider" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_side_by_side_runs_normal_then_overload(tmp_path: Path) -> None:
+    out = tmp_path / "sbs.json"
+    assert main(["bench", "latency", "--side-by-side", "--seconds", "3", "--quiet",
+                 "--width", "320", "--height", "240", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["benchmark"] == "latency_side_by_side" and Path(doc["png"]).is_file()
+    assert doc["normal"]["label"] == "normal" and doc["overload"]["label"] == "overload"
+    assert doc["normal"]["source"].get("fps", 30.0) == 30.0
+    assert doc["overload"]["source"]["fps"] == 60.0
+    assert set(doc["ratio"]) == {"p50", "p95", "p99", "goal_p95", "met"}
+
+
+def test_side_by_side_ratio() -> None:
+    from bench.latency import side_by_side_ratio
+
+    def rep(p95: float, n: int = 10) -> dict:
+        return {"headline": "skeleton",
+                "glass_to_skeleton_ms": {"p50": p95 / 2, "p95": p95, "p99": p95, "n": n}}
+
+    r = side_by_side_ratio(rep(100.0), rep(120.0))
+    assert r["p95"] == 1.2 and r["p50"] == 1.2 and r["met"] is True
+    assert side_by_side_ratio(rep(100.0), rep(130.0))["met"] is False
+    none = side_by_side_ratio(rep(100.0), rep(float("nan"), n=0))
+    assert none["p95"] is None and none["met"] is False

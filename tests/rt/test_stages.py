@@ -168,6 +168,11 @@ def test_generator_stage_plumbing_with_a_test_double(tmp_path) -> None:
     assert out[0][1].stamps == b1.stamps and out[1][1].capture_ns == b2.capture_ns
     old = box_frame(3, capture_ns=1)  # captured long ago: dropped, counted
     assert list(w.process("boxes", old)) == [] and w.counters()["dropped_stale"] == 1
+    queued = box_frame(4, capture_ns=1).with_stamp("track", ns=2)  # waited long here too
+    assert list(w.process("boxes", queued)) == [] and w.counters()["dropped_stale"] == 2
+    late = box_frame(5, capture_ns=1).with_stamp("track")  # a slow track stage's newest
+    w.process("boxes", late)
+    assert w.counters()["dropped_stale"] == 2 and w.counters()["pushed"] == 3
     w.on_control(TextPrompt(control_id=1, text="a person walks forward"))
     assert w.gen.text.shape == (384,)
     w.on_control(TextPrompt(control_id=2, text=""))

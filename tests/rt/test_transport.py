@@ -173,3 +173,27 @@ def test_curve_client_with_a_wrong_server_key_gets_nothing(ctx) -> None:
     auth, out, inlet = _tcp_pair(ctx, keys, wrong, keys)
     assert _pump(out, inlet, 0.6) == []
     out.sock.close(0), inlet.sock.close(0), auth.stop()
+
+
+def test_an_xpub_outlet_encodes_only_for_subscribers(ctx, run_dir, monkeypatch) -> None:
+    import rt.transport as transport
+
+    encoded = []
+    monkeypatch.setattr(transport, "encode", lambda m: encoded.append(m) or encode(m))
+    ep = ipc_endpoint(run_dir, "x")
+    out = Outlet("x", open_socket(ctx, zmq.XPUB, ep, bind=True))
+    out.send(box_frame(0))  # nobody subscribes: not even encoded
+    assert (out.sent, out.unsubscribed, encoded) == (0, 1, [])
+    inlet = Inlet("x", open_socket(ctx, zmq.SUB, ep, bind=False), "all")
+    deadline = time.monotonic() + 5.0
+    while not out.wanted() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    out.send(box_frame(1))
+    assert [m.frame_id for m in _wait(inlet)] == [1] and out.sent == 1
+    inlet.sock.close(0)  # the last subscriber leaves: sends stop again
+    deadline = time.monotonic() + 5.0
+    while out.wanted() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    out.send(box_frame(2))
+    assert out.sent == 1 and out.unsubscribed == 2 and len(encoded) == 1
+    out.sock.close(0)
