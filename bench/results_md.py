@@ -134,9 +134,10 @@ def write_results(path: Path, out: Path, runs: list[dict[str, Any]],
           "apart); glass-to-output is from the source's capture stamp to the supervisor "
           "receiving the skeleton frame (see rt/latency.py). Drops: frames the track stage "
           "skipped (newest wins), frames the source rendered but nobody read, box frames the "
-          "generator refused as older than 250 ms. Those refusals censor glass-to-skeleton: "
-          "it counts only the frames young enough to be generated, so when the output fps is "
-          "far below 20 the glass-to-boxes column is the fairer figure.", "",
+          "generator refused after waiting more than 250 ms in its own queue (counted from "
+          "the track stage's publication, not from the glass: a late frame from a slow track "
+          "stage is still generated, so glass-to-skeleton is not censored by its age; when "
+          "the output fps is far below 20, the glass-to-boxes column says why).", "",
           *latency_table(runs)]
     if compare:
         L += ["", f"![latency, normal vs overload]({_rel(compare, base)})"]
