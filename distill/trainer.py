@@ -110,6 +110,10 @@ def coverage_hinge(p_pred: torch.Tensor, p_gt: torch.Tensor, corners: torch.Tens
     return h.sum(-1) / valid.sum(-1).clamp(min=1)
 
 
+#: Seconds between two steps beyond which the process is taken to have been paused.
+PAUSE_S = 60.0
+
+
 class Trainer:
     def __init__(self, args: argparse.Namespace, stage: str) -> None:
         self.args = args
@@ -199,6 +203,7 @@ class Trainer:
         self.opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=DEFAULTS["weight_decay"])
         self.step = 0
         self.elapsed = 0.0
+        self._step_s = 1.0  # running mean of a step's seconds (what a pause is counted as)
         self.history: list[dict] = []
         self.ckpt_path = self.out / f"ckpt_{stage}.pt"
         if self.ckpt_path.exists() and not args.no_resume:
@@ -375,7 +380,7 @@ class Trainer:
         args = self.args
         budget = args.minutes * 60
         last_ckpt = time.time()
-        start = time.time() - self.elapsed
+        tick = time.time()
         log(f"[{self.stage}] training: {sum(p.numel() for p in self.params) / 1e6:.2f} M "
             f"trainable parameters, budget {args.minutes:.0f} min")
         self.model.train()
@@ -383,7 +388,13 @@ class Trainer:
         warmup = DEFAULTS["warmup"] if not args.steps else min(DEFAULTS["warmup"],
                                                                max(1, args.steps // 10))
         while True:
-            self.elapsed = time.time() - start
+            # the budget counts time spent training: a gap longer than PAUSE_S between two steps
+            # (the process was stopped, e.g. `kill -STOP` while something else is timed)
+            # counts as one ordinary step, not as training time
+            now = time.time()
+            gap = now - tick
+            tick = now
+            self.elapsed += gap if gap < PAUSE_S else self._step_s
             if self.elapsed >= budget or (args.steps and self.step >= args.steps):
                 break
             frac = min(self.elapsed / budget, 1.0)
@@ -410,6 +421,9 @@ class Trainer:
                                       strict=True):
                         pe.lerp_(pm, 1.0 - d)
             self.step += 1
+            took = time.time() - now
+            if took < PAUSE_S:  # a step the process was stopped in says nothing of a step
+                self._step_s = 0.9 * self._step_s + 0.1 * took
             ema = stats if ema is None else {k: 0.98 * ema[k] + 0.02 * v for k, v in stats.items()}
             if self.step % 50 == 0:
                 log(f"[{self.stage}] step {self.step} {fmt_minutes(self.elapsed)}/"

@@ -310,3 +310,34 @@ def test_sided_model_trains_exports_and_evaluates(tiny_dataset: Path, tmp_path: 
     meta = json.loads((student / "generator.json").read_text())
     assert meta["sides"] and meta["frame"] == "heading"
     assert meta["streaming"]["sampler"] == "consistency" and meta["streaming"]["context"] == 39
+
+
+def test_a_paused_training_keeps_its_budget(tiny_dataset: Path, tmp_path: Path,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """A run stopped for ten minutes (``kill -STOP`` while something else is timed) does not
+    count the pause against ``--minutes``: it goes on to its step cap."""
+    import argparse
+    import time as real_time
+
+    import distill.trainer as trainer_mod
+    from distill.train import add_arguments
+    from distill.trainer import Trainer
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    args = p.parse_args(["--data", str(tiny_dataset), "--out", str(tmp_path), "--batch", "2",
+                         "--window", "16", "--steps", "6", "--minutes", "5", "--d-model", "32",
+                         "--layers", "1"])
+    tr = Trainer(args, "direct")
+    calls = [0]
+
+    class Clock:  # ten minutes pass between two steps, once
+        @staticmethod
+        def time() -> float:
+            calls[0] += 1
+            return real_time.time() + (600.0 if calls[0] > 6 else 0.0)
+
+    monkeypatch.setattr(trainer_mod, "time", Clock)
+    out = tr.train()
+    assert out["steps"] == 6
+    assert out["minutes"] < 1.0
