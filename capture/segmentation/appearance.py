@@ -38,11 +38,8 @@ occluder's colour are learnt. A part whose mask vanished is looked for again aro
 was last seen, by colour, and anywhere near the object by the ORB features of its first-frame
 region (:mod:`capture.segmentation.recovery`), without a new click. Prompting seeds a part's
 colour model from a disk around its clicks against the frame border, takes the connected region
-that model and a Lab flood-fill agree on, widens that to the whole object by GrabCut (colour
-mixtures cut along image edges: an unevenly lit object's other shades), grows its crop while
-those regions run into the crop's sides (an object larger than the click's surroundings), finds
-where the object ends by watershed from the clicks (a single clicked part: from the object's
-interior), and (``geodesic_split``, off by default) splits same-coloured parts by geodesic
+that model and a Lab flood-fill agree on, finds where the object ends by watershed from the
+clicks, and (``geodesic_split``, off by default) splits same-coloured parts by geodesic
 distance to their clicks inside it.
 """
 
@@ -93,8 +90,6 @@ class AppearanceConfig:
     roi_margin: float = 0.3  # of the masks' box size: room for one frame of motion and growth
     roi_min_px: int = 24  # px, the margin's floor (small or thin objects)
     prompt_grow: float = 0.15  # of the image's long side around the clicks on a prompt
-    prompt_regrow: int = 2  # times the prompt's crop may double that when a clicked region
-    prompt_edge_frac: float = 0.1  # ... covers this share of the crop's inner border band
     majority: bool = True  # 3x3 majority vote on the flow-warped labels
     keep_flow_parts: bool = True  # between parts, the flow's label stands without evidence
     evidence: float = 2.0  # ... evidence: a colour this many times likelier for the new part
@@ -104,12 +99,6 @@ class AppearanceConfig:
     swell_area: float = 1.3  # ... by a neighbour grown past this x its prompt-time area
     rebalance_min: float = 0.3  # of its shadow: what it must get back to be re-attached
     shadow_area: float = 0.6  # of its prompt-time area: a part this visible refreshes its shadow
-    flow_finest: int = 2  # DIS (ultrafast preset) finest pyramid level of the label flow, a
-    # quarter of the work resolution. 1 (half) follows thin same-coloured limbs better
-    # (synthetic plush, 6 parts, RGB-D, no occluder: mean IoU 0.390 -> 0.443; toy 0.865 ->
-    # 0.870) but on the teddy clip it carried a leg's label onto the other leg and the
-    # holding hand (leg_l area min 0.49 -> 0.01, arm_l max 2.2 -> 4.5), for ~1 ms CPU more
-    flow_refine: int = 0  # DIS variational refinement iterations (the preset's 0)
     part_motion: bool = True  # flow-warped labels checked against each part's affine motion
     motion_samples: int = 100  # interior pixels per part for that fit
     motion_px: float = 1.0  # work px: RANSAC threshold of the fit
@@ -119,9 +108,6 @@ class AppearanceConfig:
     # beside a plush's fur: 20-100x rarer in the fur's model than the fur's own colours); 0: off
     reseed: bool = True  # a part shrunk below lost_area re-seeds from blobs of its colour
     reseed_min: float = 0.08  # of its prompt-time area: the smallest blob that re-seeds it
-    grabcut_iters: int = 3  # prompt: GrabCut iterations that find the whole object (0: off)
-    grabcut_reach: float = 0.15  # of the crop's long side: how far past the clicks' colour
-    # regions the object may reach
     geodesic_split: bool = False  # prompt: where same-coloured parts' regions overlap, split
     # them by geodesic distance to their clicks (else by the watershed's image gradients). Off
     # by default: on the synthetic 6-part eval it cost mask IoU (0.787 -> 0.776) and box
@@ -203,8 +189,6 @@ class AppearanceSegmenter:
         self._frame = 0  # frames since construction (spreads the feature searches)
         self._maps: tuple[np.ndarray, np.ndarray] | None = None  # this frame's flow lookup
         self.dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
-        self.dis.setFinestScale(self.cfg.flow_finest)
-        self.dis.setVariationalRefinementIterations(self.cfg.flow_refine)
         self._k3 = np.ones((3, 3), np.uint8)
         self.rare: dict[int, np.ndarray] = {}  # part -> (_NBINS,) bool: colours it is not
 
@@ -416,85 +400,23 @@ class AppearanceSegmenter:
                 region = disk > 0
         return region, fg
 
-    def _grabcut(self, small: np.ndarray, union: np.ndarray, clicks: dict[int, np.ndarray],
-                 r_seed: int, border: np.ndarray, neg: np.ndarray) -> np.ndarray:
-        """The whole object around the clicks' colour regions union (h, w) bool: GrabCut
-        (colour mixtures of object and background, cut along image edges) from the clicks'
-        disks (object for sure), the regions (probably object), a band around them as far as
-        ``grabcut_reach`` of the crop (probably background), and the crop's border, the
-        negative clicks and everything farther (background for sure). A click's colour
-        sample misses the object's other shades (a cushion lit from one side, light lilac to
-        purple); the mixtures take them in. -> (h, w) bool."""
-        h, w = union.shape
-        reach = max(3, round(self.cfg.grabcut_reach * max(h, w)))
-        near = cv2.dilate(union.astype(np.uint8), cv2.getStructuringElement(
-            cv2.MORPH_ELLIPSE, (2 * reach + 1, 2 * reach + 1))) > 0
-        gc = np.full((h, w), cv2.GC_BGD, np.uint8)
-        gc[near] = cv2.GC_PR_BGD
-        gc[union] = cv2.GC_PR_FGD
-        gc[border | neg] = cv2.GC_BGD
-        for p in clicks.values():
-            for x, y in p:
-                cv2.circle(gc, (round(x), round(y)), r_seed, cv2.GC_FGD, -1)
-        if not (gc == cv2.GC_PR_BGD).any() and not (gc == cv2.GC_BGD).any():
-            return union
-        bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-        cv2.setRNGSeed(0)  # its k-means starts from OpenCV's global random state: the same
-        # prompt gives the same object whatever ran before
-        try:
-            cv2.grabCut(small, gc, None, bgd, fgd, self.cfg.grabcut_iters, cv2.GC_INIT_WITH_MASK)
-        except cv2.error:  # too few pixels of one kind
-            return union
-        obj = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
-        obj = cv2.morphologyEx(obj, cv2.MORPH_OPEN, self._k3)
-        _, comp = cv2.connectedComponents(obj, connectivity=4)
-        ids = {int(comp[int(np.clip(round(y), 0, h - 1)), int(np.clip(round(x), 0, w - 1))])
-               for p in clicks.values() for x, y in p}
-        return np.isin(comp, [i for i in ids if i > 0])
-
     def prompt(self, image: np.ndarray, seeds: dict[int, np.ndarray],
                background: np.ndarray | None = None) -> np.ndarray:
         h_full, w_full = image.shape[:2]
-        grow_frac = self.cfg.prompt_grow
-        for attempt in range(self.cfg.prompt_regrow + 1):
-            boxes = self._label_boxes(self.labels)
-            for pts in list(seeds.values()) + ([] if background is None else [background]):
-                p = np.asarray(pts, np.float64).reshape(-1, 2)
-                grow = grow_frac * max(h_full, w_full)
-                boxes.append((p[:, 0].min() - grow, p[:, 1].min() - grow,
-                              p[:, 0].max() + grow, p[:, 1].max() + grow))
-            roi = self._roi((h_full, w_full), boxes)
-            s, small, idx, gray, warped = self._prepare(image, roi)
-            image_px = h_full * w_full * s * s
-            h, w = idx.shape
-            b = max(2, round(0.05 * max(h, w)))
-            border = np.ones((h, w), bool)
-            border[b:-b, b:-b] = False
-            border_hist = _histogram(idx, border)
-            if attempt == self.cfg.prompt_regrow or roi == (0, 0, w_full, h_full):
-                break
-            # an object larger than the crop around its clicks (a cushion filling the view):
-            # where the clicked regions (or the object GrabCut finds around them) run into a
-            # side of the crop that is not the image's, the crop grows
-            edge = np.zeros((h, w), bool)
-            for side, at_image in ((np.s_[:b, :], roi[1] == 0), (np.s_[-b:, :], roi[3] == h_full),
-                                   (np.s_[:, :b], roi[0] == 0), (np.s_[:, -b:], roi[2] == w_full)):
-                if not at_image:
-                    edge[side] = True
-            if not edge.any():
-                break
-            pts = {k: (np.asarray(p, np.float64).reshape(-1, 2) - roi[:2]) * s
-                   for k, p in seeds.items()}
-            reach = np.zeros((h, w), bool)  # the clicked regions, and the object GrabCut finds
-            for p in pts.values():
-                reach |= self._seed_region(small, idx, p, border_hist, image_px)[0]
-            if self.cfg.grabcut_iters > 0 and reach.any():
-                r0 = max(2, round(self.cfg.seed_radius * max(h, w)))
-                reach |= self._grabcut(small, reach, pts, r0, border & ~edge,
-                                       np.zeros((h, w), bool))
-            if (reach & edge).sum() <= self.cfg.prompt_edge_frac * edge.sum():
-                break
-            grow_frac *= 2
+        boxes = self._label_boxes(self.labels)
+        for pts in list(seeds.values()) + ([] if background is None else [background]):
+            p = np.asarray(pts, np.float64).reshape(-1, 2)
+            grow = self.cfg.prompt_grow * max(h_full, w_full)
+            boxes.append((p[:, 0].min() - grow, p[:, 1].min() - grow,
+                          p[:, 0].max() + grow, p[:, 1].max() + grow))
+        roi = self._roi((h_full, w_full), boxes)
+        s, small, idx, gray, warped = self._prepare(image, roi)
+        image_px = h_full * w_full * s * s
+        h, w = idx.shape
+        b = max(2, round(0.05 * max(h, w)))
+        border = np.ones((h, w), bool)
+        border[b:-b, b:-b] = False
+        border_hist = _histogram(idx, border)
         markers = np.zeros((h, w), np.int32)
         union = np.zeros((h, w), bool)
         for k in list(self.fg):  # parts kept as they are: their eroded propagated masks
@@ -548,16 +470,6 @@ class AppearanceSegmenter:
             self.fg[k] = self.fg0[k] = fg
             union |= region
             regions[k] = region
-        obj = None
-        if self.cfg.grabcut_iters > 0 and union.any():
-            obj = self._grabcut(small, union, clicks, r_seed, border, neg > 0)
-            if len(neg_pts):  # nothing nearer a negative click than every click joins
-                q = np.concatenate(list(clicks.values()))
-                d_own = np.min(np.hypot(gx[..., None] - q[:, 0], gy[..., None] - q[:, 1]), -1)
-                d_neg = np.min(np.hypot(gx[..., None] - neg_pts[:, 0],
-                                        gy[..., None] - neg_pts[:, 1]), -1)
-                obj &= (d_own < d_neg) | union
-            union |= obj
         markers[(cv2.dilate(union.astype(np.uint8), self._k3, iterations=2) == 0) | (neg > 0)] = _BG
         for k, p in clicks.items():  # clicks win over everything else: a disk in its region
             disk = np.zeros((h, w), np.uint8)
@@ -581,12 +493,6 @@ class AppearanceSegmenter:
                 for x, y in p:
                     cv2.circle(near, (round(x), round(y)), self.cfg.seed_core_reach * r_seed, 1, -1)
                 markers[inner & (near > 0) & (markers == 0)] = k + 1
-        if obj is not None and len(clicks) == 1 and obj.any():
-            # one part clicked: the object GrabCut found is that part; its interior is a sure
-            # marker (from click dots, the watershed stops at the first shading step)
-            k = next(iter(clicks))
-            core = cv2.erode(obj.astype(np.uint8), self._k3, iterations=2) > 0
-            markers[core & (markers == 0)] = k + 1
         self.bg = None  # re-learnt from this frame's background
 
         def split(lab: np.ndarray) -> np.ndarray:
