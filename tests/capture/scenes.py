@@ -62,3 +62,17 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     inter = np.logical_and(a, b).sum()
     union = np.logical_or(a, b).sum()
     return float(inter / union) if union else 1.0
+
+
+def box_silhouette(intrinsic: np.ndarray, camera_from_part: np.ndarray, half: np.ndarray,
+                   size: tuple[int, int] = (480, 640)) -> np.ndarray:
+    """(H, W) bool silhouette of the box [-half, half] posed by (4, 4) ``camera_from_part``
+    under the (3, 3) camera matrix: the anti-aliased hull of its projected corners."""
+    from models.geometry import BOX_CORNER_SIGNS, project_points
+
+    uv = project_points(intrinsic, (BOX_CORNER_SIGNS * half) @ camera_from_part[:3, :3].T
+                        + camera_from_part[:3, 3])
+    m = np.zeros(size, np.uint8)
+    cv2.fillConvexPoly(m, np.round(cv2.convexHull(uv.astype(np.float32)) * 16).astype(np.int32),
+                       1, cv2.LINE_AA, 4)
+    return m > 0

@@ -14,13 +14,13 @@ from capture.silhouette import (
 )
 from capture.types import CameraIntrinsics
 from models.geometry import (
-    BOX_CORNER_SIGNS,
     axis_angle_to_matrix,
     box_symmetries,
     invert_transform,
     make_transform,
     project_points,
 )
+from tests.capture.scenes import box_silhouette
 
 INTR = CameraIntrinsics.from_fov(640, 480)
 PITCH = axis_angle_to_matrix(np.array([np.deg2rad(-30.0), 0.0, 0.0]))  # looking 30 deg down
@@ -39,12 +39,8 @@ def _sym_angle(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _silhouette(camera_from_part: np.ndarray, half: np.ndarray) -> np.ndarray:
-    uv = project_points(INTR.matrix, (BOX_CORNER_SIGNS * half) @ camera_from_part[:3, :3].T
-                        + camera_from_part[:3, 3])
-    m = np.zeros((480, 640), np.uint8)
-    cv2.fillConvexPoly(m, np.round(cv2.convexHull(uv.astype(np.float32)) * 16).astype(np.int32),
-                       1, cv2.LINE_AA, 4)
-    return m > 0
+    """(480, 640) bool silhouette of the box [-half, half] (the hull of its corners)."""
+    return box_silhouette(INTR.matrix, camera_from_part, half)
 
 
 def _standing(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

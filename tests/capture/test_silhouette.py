@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
@@ -20,6 +19,7 @@ from models.geometry import (
     make_transform,
     project_points,
 )
+from tests.capture.scenes import box_silhouette
 
 INTR = CameraIntrinsics.from_fov(640, 480)
 HALF = np.array([0.035, 0.06, 0.022])
@@ -31,12 +31,7 @@ def _angle(a: np.ndarray, b: np.ndarray) -> float:
 
 def _mask(camera_from_part: np.ndarray, half: np.ndarray) -> np.ndarray:
     """(480, 640) bool silhouette of the box [-half, half] (the hull of its corners)."""
-    uv = project_points(INTR.matrix, (BOX_CORNER_SIGNS * half) @ camera_from_part[:3, :3].T
-                        + camera_from_part[:3, 3])
-    m = np.zeros((480, 640), np.uint8)
-    cv2.fillConvexPoly(m, np.round(cv2.convexHull(uv.astype(np.float32)) * 16).astype(np.int32),
-                       1, cv2.LINE_AA, 4)
-    return m > 0
+    return box_silhouette(INTR.matrix, camera_from_part, half)
 
 
 def test_boundary_distance_of_a_square() -> None:

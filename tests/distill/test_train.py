@@ -59,7 +59,8 @@ def test_train_writes_weights_and_resumes(trained: Path, tiny_dataset: Path,
     assert ck["step"] == 5
 
 
-def test_prior_loss_goes_down(tiny_dataset: Path, tmp_path: Path) -> None:
+def _trainer(stage: str, data: Path, out: Path, *flags: str):  # noqa: ANN202 - a Trainer
+    """A :class:`distill.trainer.Trainer` of ``stage`` from ``dancingbox train`` flags."""
     import argparse
 
     from distill.train import add_arguments
@@ -67,10 +68,13 @@ def test_prior_loss_goes_down(tiny_dataset: Path, tmp_path: Path) -> None:
 
     p = argparse.ArgumentParser()
     add_arguments(p)
-    args = p.parse_args(["--data", str(tiny_dataset), "--out", str(tmp_path), "--stage", "prior",
-                         "--batch", "8", "--window", "24", "--steps", "40", "--lr", "1e-3",
-                         "--d-model", "64", "--layers", "2"])
-    tr = Trainer(args, "prior")
+    return Trainer(p.parse_args(["--data", str(data), "--out", str(out), *flags]), stage)
+
+
+def test_prior_loss_goes_down(tiny_dataset: Path, tmp_path: Path) -> None:
+    tr = _trainer("prior", tiny_dataset, tmp_path, "--stage", "prior", "--batch", "8",
+                  "--window", "24", "--steps", "40", "--lr", "1e-3", "--d-model", "64",
+                  "--layers", "2")
     before = tr.validate()["val_mse_t100"]
     tr.train()
     after = tr.validate()["val_mse_t100"]
@@ -162,17 +166,8 @@ def test_sampler_windows_are_in_their_boxes_frame(heading: bool) -> None:
 
 
 def test_direct_loss_goes_down(tiny_dataset: Path, tmp_path: Path) -> None:
-    import argparse
-
-    from distill.train import add_arguments
-    from distill.trainer import Trainer
-
-    p = argparse.ArgumentParser()
-    add_arguments(p)
-    args = p.parse_args(["--data", str(tiny_dataset), "--out", str(tmp_path), "--batch", "8",
-                         "--window", "24", "--steps", "40", "--lr", "1e-3", "--d-model", "64",
-                         "--layers", "2"])
-    tr = Trainer(args, "direct")
+    tr = _trainer("direct", tiny_dataset, tmp_path, "--batch", "8", "--window", "24",
+                  "--steps", "40", "--lr", "1e-3", "--d-model", "64", "--layers", "2")
     before = tr.validate()["val_mpjpe_m_t999"]
     tr.train()
     after = tr.validate()["val_mpjpe_m_t999"]
@@ -316,19 +311,12 @@ def test_a_paused_training_keeps_its_budget(tiny_dataset: Path, tmp_path: Path,
                                             monkeypatch: pytest.MonkeyPatch) -> None:
     """A run stopped for ten minutes (``kill -STOP`` while something else is timed) does not
     count the pause against ``--minutes``: it goes on to its step cap."""
-    import argparse
     import time as real_time
 
     import distill.trainer as trainer_mod
-    from distill.train import add_arguments
-    from distill.trainer import Trainer
 
-    p = argparse.ArgumentParser()
-    add_arguments(p)
-    args = p.parse_args(["--data", str(tiny_dataset), "--out", str(tmp_path), "--batch", "2",
-                         "--window", "16", "--steps", "6", "--minutes", "5", "--d-model", "32",
-                         "--layers", "1"])
-    tr = Trainer(args, "direct")
+    tr = _trainer("direct", tiny_dataset, tmp_path, "--batch", "2", "--window", "16",
+                  "--steps", "6", "--minutes", "5", "--d-model", "32", "--layers", "1")
     calls = [0]
 
     class Clock:  # ten minutes pass between two steps, once
