@@ -85,7 +85,7 @@ class ConsistencyModel:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from distill.export import load_teacher
+    from distill.export import load_teacher, reads_sides
     from distill.train_config import log
     from distill.trainer import box_synthesizer, load_clips, load_weights, plain
     from distill.windows import WindowSampler
@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     sampler = WindowSampler(clips, norm, args.window or max(DEFAULTS["windows"]), text_drop=0.1,
                             box_fn=box_synthesizer(0.1),
                             heading=meta_t.get("frame", "anchor") == "heading")
-    sided = bool(getattr(teacher, "sides", False))
+    sided = reads_sides(teacher)
     student = copy.deepcopy(teacher).train()
     student.requires_grad_(True)
     target = copy.deepcopy(teacher).eval()
@@ -215,13 +215,13 @@ def export_student(model, teacher_dir: Path, out: Path, sigma: float, scale: flo
 
     import torch
 
-    from distill.export import export_model
+    from distill.export import export_model, reads_sides
 
     class Folded(torch.nn.Module):
         def __init__(self) -> None:
             super().__init__()
             self.inner = model
-            self.sides = bool(getattr(model, "sides", False))  # exported as a ninth input
+            self.sides = reads_sides(model)  # exported as a ninth input
 
         def forward(self, x_t, t, *cond):  # noqa: ANN001, ANN002, ANN202
             c_skip, c_out = boundary(t, sigma, scale)

@@ -180,7 +180,7 @@ def turn_take(root: np.ndarray, local_rot: np.ndarray, yaw: float
 def torch_denoiser(model_dir: Path) -> Denoiser:
     import torch
 
-    from distill.export import load_teacher
+    from distill.export import load_teacher, reads_sides
 
     model = load_teacher(model_dir)
 
@@ -188,7 +188,7 @@ def torch_denoiser(model_dir: Path) -> Denoiser:
         with torch.no_grad():
             return model(*(torch.from_numpy(np.ascontiguousarray(a)) for a in arrays)).numpy()
 
-    run.takes_sides = bool(getattr(model, "sides", False))  # type: ignore[attr-defined]
+    run.takes_sides = reads_sides(model)  # type: ignore[attr-defined]
     return run
 
 

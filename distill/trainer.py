@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from distill.export import reads_sides
 from distill.train_config import DEFAULTS, fmt_minutes, is_main_process, log
 from distill.windows import ClipArrays, WindowSampler, clip_arrays
 from models.denoiser import BoxDenoiser, BoxMotionModel, DenoiserConfig
@@ -328,7 +329,7 @@ class Trainer:
         x0 = b["x0"]
         t, x_t, _ = self._noised(x0, t, noise_seed, grid_prob=DEFAULTS["grid_prob"],
                                  first_prob=DEFAULTS["first_prob"])
-        side = (b["sides"],) if getattr(self.model, "sides", False) else ()
+        side = (b["sides"],) if reads_sides(self.model) else ()
         pred = self.net(x_t, t, b["history"], b["hist_mask"], b["text"], b["text_keep"],
                         b["corners"], b["valid"], *side)
         m = b["frame_mask"]  # (B, T)

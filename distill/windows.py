@@ -113,7 +113,7 @@ class WindowSampler:
             boxes = self.box_fn(pos, rng)
             corners, valid = boxes[0].astype(np.float32), boxes[1]
             sides = (np.asarray(boxes[2], np.float32) if len(boxes) > 2
-                     else np.zeros(valid.shape[::2], np.float32))  # (B, K)
+                     else np.zeros((size, valid.shape[2]), np.float32))  # (B, K)
             sides[rng.random(size) < self.side_drop] = 0.0
             sides[rng.random(sides.shape) < self.side_box_drop] = 0.0
             for b in range(size):  # each window in its boxes' frame, as the runtime sees it
