@@ -214,9 +214,9 @@ class StreamingConfig:
     max_catchup: int = 8  # most frames one window may take when frames queue up (0.4 s)
     context: int = 0  # with history 0: box frames before the new ones given to each window
     # (sampled afresh each time, only the new frames published; the smoothing joins them). The
-    # shipped generator.json runs history 0, context 39, smooth 0.7: a 40-frame window, the
-    # length its teacher was trained on (bench streaming: MPJPE 12.7 cm against 26.9 cm for
-    # history 8 + 1 new frame, for 13 ms more per frame)
+    # shipped generator.json runs history 0, context 39, smooth 0.8 (session 5): a 40-frame
+    # window, the length its teacher was trained on (bench streaming: MPJPE 12.7 cm against
+    # 26.9 cm for history 8 + 1 new frame, for 13 ms more per frame)
     foot_lock: bool = False  # pin planted feet (models.footlock), after the smoothing
     smooth: float = 0.0  # causal alpha-beta blend of each new frame's features with the
     # constant-velocity prediction from the last two published frames: 0 = off, else the weight
