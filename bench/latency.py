@@ -7,7 +7,9 @@ processes as ``dancingbox live``) on a source for ``--seconds`` and reports
   and the same for the camera-rate ``boxes_cam`` and the 20 fps ``boxes`` streams;
 * per stage: latency (queueing + processing + transport, from the message stamps: see
   :mod:`rt.latency`), processing time alone (``process_ms``: wall time per message) and the
-  CPU time of that processing (``process_cpu_ms``; wall minus CPU = waiting for a core), and
+  CPU time of that processing (``process_cpu_ms``; wall minus CPU = waiting for a core), the
+  time each message waited before its processing began (``queue_ms``: from the stage
+  before's publication, so transport, the input queue and the previous message's work), and
   the track stage's own steps (``steps_ms``: track, segment, lift, boxes, window, total);
 * fps: the source's (frames rendered or grabbed), the graph's input (frames the capture
   stage published) and every output stream's;
@@ -308,7 +310,8 @@ def bench_report(args: argparse.Namespace, report: dict[str, Any], watch: dict[s
                                    if unavailable else {}),
         **glass,
         "stages_ms": report["stages_ms"], "process_ms": report.get("proc_ms", {}),
-        "process_cpu_ms": report.get("cpu_ms", {}), "steps_ms": report.get("steps_ms", {}),
+        "process_cpu_ms": report.get("cpu_ms", {}), "queue_ms": report.get("wait_ms", {}),
+        "steps_ms": report.get("steps_ms", {}),
         "skipped": report.get("skipped", {}),
         "fps": fps, "drops": drops, "processes": mon.to_json(),
         "restarts": report.get("restarts", []), "machine": machine(),

@@ -60,17 +60,20 @@ def latency_table(runs: list[dict[str, Any]]) -> list[str]:
 
 
 def stage_table(r: dict[str, Any]) -> list[str]:
-    rows = ["| stage | latency p50 / p95 ms (queue + work + transport) | processing p50 / p95 "
-            "ms | CPU % of a core | peak RSS MiB |", "|---|---|---|---|---|"]
+    rows = ["| stage | latency p50 / p95 ms (queue + work + transport) | queued p50 / p95 ms | "
+            "processing p50 / p95 ms | CPU % of a core | peak RSS MiB |",
+            "|---|---|---|---|---|---|"]
     for name, s in r["stages_ms"].items():
         p = r["process_ms"].get(name, {})
+        q = r.get("queue_ms", {}).get(name, {})
         proc = r["processes"].get(name, {})
         rows.append(f"| {name} | {_f(s['p50'], 1)} / {_f(s['p95'], 1)} | "
+                    f"{_f(q.get('p50'), 1)} / {_f(q.get('p95'), 1)} | "
                     f"{_f(p.get('p50'), 1)} / {_f(p.get('p95'), 1)} | "
                     f"{_f(proc.get('cpu_percent'))} | {_f(proc.get('peak_rss_mb'))} |")
     for name in sorted(set(r["processes"]) - set(r["stages_ms"])):
         proc = r["processes"][name]
-        rows.append(f"| {name} (process) | - | - | {_f(proc['cpu_percent'])} | "
+        rows.append(f"| {name} (process) | - | - | - | {_f(proc['cpu_percent'])} | "
                     f"{_f(proc['peak_rss_mb'])} |")
     return rows
 

@@ -221,6 +221,11 @@ def print_summary(report: dict[str, Any], outputs: list[str], unavailable: dict[
             f"{k} {v['p50']:.1f}/{v['p95']:.1f} ({cpu[k]['p50']:.1f}/{cpu[k]['p95']:.1f})"
             if k in cpu and cpu[k]["n"] else f"{k} {v['p50']:.1f}/{v['p95']:.1f}"
             for k, v in work.items() if v["n"]), file=out)
+    wait = report.get("wait_ms", {})
+    if wait:
+        print("queued before processing ms (p50/p95; from the stage before's publication): "
+              + ", ".join(f"{k} {v['p50']:.1f}/{v['p95']:.1f}" for k, v in wait.items()
+                          if v["n"]), file=out)
     for stage, steps in report.get("steps_ms", {}).items():
         print(f"{stage} steps ms (p50/p95): " + ", ".join(
             f"{k} {v['p50']:.1f}/{v['p95']:.1f}" for k, v in steps.items() if v["n"]),

@@ -14,10 +14,14 @@ hand on another machine. The process
   (``PR_SET_PDEATHSIG`` on Linux, plus a watcher thread polling ``os.getppid()``).
 
 Reports are msgpack maps (no pickle): ``{"t": "report", "stage", "pid", "hello",
-"counters": {str: int}, "proc_ms": [float], "cpu_ms": [float], "steps_ms": {str: [float]},
-"snapshot": map | nil, "error": str}``: ``proc_ms`` is the wall time of each ``process`` call,
-``cpu_ms`` the CPU time the process spent in it (all its threads; wall minus CPU is time spent
-waiting for a core), ``steps_ms`` the worker's own per-step wall times
+"counters": {str: int}, "proc_ms": [float], "cpu_ms": [float], "wait_ms": [float],
+"steps_ms": {str: [float]}, "snapshot": map | nil, "error": str}``: ``proc_ms`` is the wall
+time of each ``process`` call, ``cpu_ms`` the CPU time the process spent in it (all its
+threads; wall minus CPU is time spent waiting for a core), ``wait_ms`` the time each of those
+messages waited before its ``process`` call began, from the stage before's publication (its
+last stamp; its capture stamp when it has none): transport, the input queue and the previous
+message's processing, so a stage's latency is ``wait + proc`` plus its own publishing;
+``steps_ms`` the worker's own per-step wall times
 (:meth:`rt.worker.Worker.take_steps`, e.g. the track stage's segment / boxes / window).
 
 Threads: :func:`rt.procs.spawn_stage` starts every stage with OpenCV's, OpenMP's and BLAS's
@@ -148,9 +152,10 @@ def decode_report(data: bytes) -> dict[str, Any]:
             isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v < math.inf
             for v in proc):
         raise ValueError("report: proc_ms must be a list of finite numbers >= 0")
-    cpu = rep.get("cpu_ms", [])
-    if not isinstance(cpu, list) or not all(_ms(v) for v in cpu):
-        raise ValueError("report: cpu_ms must be a list of finite numbers >= 0")
+    for key in ("cpu_ms", "wait_ms"):
+        values = rep.get(key, [])
+        if not isinstance(values, list) or not all(_ms(v) for v in values):
+            raise ValueError(f"report: {key} must be a list of finite numbers >= 0")
     steps = rep.get("steps_ms", {})
     if not isinstance(steps, dict) or len(steps) > MAX_STEPS or not all(
             isinstance(k, str) and isinstance(v, list) and all(_ms(x) for x in v)
@@ -211,6 +216,7 @@ class StageProcess:
         self.control_floor = -1  # control ids up to this were applied before a restart
         self.proc_ms: list[float] = []
         self.cpu_ms: list[float] = []
+        self.wait_ms: list[float] = []
         self.errors = 0
         self.last_error = ""
 
@@ -273,10 +279,12 @@ class StageProcess:
             snap = {**snap, "_control_floor": max(self.seen, default=self.control_floor)}
         rep = {"t": "report", "stage": self.spec.name, "pid": os.getpid(), "hello": hello,
                "counters": self.counters(), "proc_ms": self.proc_ms[-MAX_PROC_SAMPLES:],
-               "cpu_ms": self.cpu_ms[-MAX_PROC_SAMPLES:], "steps_ms": self._steps(),
+               "cpu_ms": self.cpu_ms[-MAX_PROC_SAMPLES:],
+               "wait_ms": self.wait_ms[-MAX_PROC_SAMPLES:], "steps_ms": self._steps(),
                "snapshot": snap, "error": self.last_error}
         self.proc_ms = []
         self.cpu_ms = []
+        self.wait_ms = []
         try:
             self.stats.send(encode_report(rep), zmq.NOBLOCK)
         except zmq.Again:
@@ -407,6 +415,7 @@ class StageProcess:
                         break  # stopping: the rest of a drained batch is not worth the wait
                     if not isinstance(msg, DataMessage):
                         continue
+                    self.wait_ms.append(waited_ms(msg))
                     t0, c0 = time.perf_counter(), time.process_time()
                     self._guard(lambda m=msg, s=inlet.name: self.worker.process(s, m),
                                 f"process {inlet.name}")
@@ -416,6 +425,14 @@ class StageProcess:
             if time.monotonic() >= next_report:
                 next_report = time.monotonic() + self.spec.report_s
                 self.report()
+
+
+def waited_ms(msg: DataMessage, now_ns: int | None = None) -> float:
+    """How long ``msg`` has waited since the stage before published it (its last stamp; its
+    capture stamp when it carries none), in ms, never negative (the report's ``wait_ms``)."""
+    sent = msg.stamps[-1][1] if msg.stamps else msg.capture_ns
+    now = time.monotonic_ns() if now_ns is None else now_ns
+    return max(0.0, (now - sent) / 1e6)
 
 
 def _cv_threads(n: Any, stage: str) -> None:

@@ -13,7 +13,8 @@ for ``hang_timeout_s`` is killed and restarted. Each restart is logged with ``re
 (death -> new process), ``ready_ms`` (-> its hello) and ``resume_ms`` (-> the first observed
 output that passed through the new process).
 
-Shutdown (Ctrl-C, SIGTERM, ``seconds`` elapsed, or every source ended): SIGTERM to every
+Shutdown (Ctrl-C, SIGTERM, ``seconds`` elapsed -- counted from the sources' hello, not from
+the start of the process --, or every source ended): SIGTERM to every
 stage, SIGKILL to any still alive after 3 s, reap them all, remove the run dir. Stages also
 leave by themselves if the supervisor dies (:func:`rt.runner.watch_parent`).
 """
@@ -86,6 +87,7 @@ class _Child:
     ended: bool = False
     proc_ms: Series = field(default_factory=Series)
     cpu_ms: Series = field(default_factory=Series)
+    wait_ms: Series = field(default_factory=Series)
     steps_ms: dict[str, Series] = field(default_factory=dict)
     pending: RestartEvent | None = None
     error: str = ""  # the last error its reports named
@@ -261,6 +263,8 @@ class Supervisor:
         if self.ctx is None:
             self.start()
         limit = seconds if seconds is not None else (self.cfg.seconds or None)
+        if limit is not None:
+            self._await_sources()
         t_end = None if limit is None else time.monotonic() + limit
         ended_at = None
         try:
@@ -279,6 +283,22 @@ class Supervisor:
         if self.status and self._tty:
             self.err.write("\n")
         return self.final_report()
+
+    def _await_sources(self) -> None:
+        """Step until every local source stage has said hello (its source is open: a camera
+        found, the synthetic scene's background rendered), has failed, or the start-up timeout
+        passed: a run of ``seconds`` counts from there, so on a busy machine a short run is
+        not spent importing the source's modules (at load 7 that took a 3 s run's first
+        second or two)."""
+        deadline = time.monotonic() + self.cfg.startup_timeout_s
+
+        def waiting(c: _Child) -> bool:
+            return (c.source and not c.cfg.remote and not c.hello and not c.restarts
+                    and c.proc is not None and c.proc.poll() is None)
+
+        while (any(waiting(c) for c in self.children.values())
+               and time.monotonic() < deadline and not self.stop_event.is_set()):
+            self.step()
 
     def step(self, timeout_ms: int = TICK_MS) -> None:
         ready = dict(self.poller.poll(timeout_ms))
@@ -329,6 +349,8 @@ class Supervisor:
                 child.proc_ms.add(float(ms), now, self.report.t0)
             for ms in rep.get("cpu_ms", []):
                 child.cpu_ms.add(float(ms), now, self.report.t0)
+            for ms in rep.get("wait_ms", []):
+                child.wait_ms.add(float(ms), now, self.report.t0)
             for step, values in rep.get("steps_ms", {}).items():
                 series = child.steps_ms.setdefault(step, Series())
                 for ms in values:
@@ -421,6 +443,8 @@ class Supervisor:
                           if c.proc_ms.values}
         rep["cpu_ms"] = {n: c.cpu_ms.summary() for n, c in self.children.items()
                          if c.cpu_ms.values}
+        rep["wait_ms"] = {n: c.wait_ms.summary() for n, c in self.children.items()
+                          if c.wait_ms.values}
         rep["steps_ms"] = {n: {k: v.summary() for k, v in c.steps_ms.items()}
                            for n, c in self.children.items() if c.steps_ms}
         rep["skipped"] = {n: self.report.counter(n, "skipped") for n in self.children

@@ -221,11 +221,12 @@ class TrackWorker(Worker):
         from rt.sources import camera_from_dict
 
         intr, wfc = camera_from_dict(self.camera)
-        frame = message_to_frame(msg, intr, wfc)
         self.native_size = (msg.width, msg.height)
         self.scale = self._scale_for(msg.width, msg.height)
         if self.scale != 1.0:
-            frame = _downscaled(frame, self.scale)
+            frame = _downscaled(msg, intr, wfc, self.scale)
+        else:
+            frame = message_to_frame(msg, intr, wfc)
         self.ring[msg.frame_id] = (msg.stamps, frame)
         while len(self.ring) > self.ring_size:
             self.ring.popitem(last=False)
@@ -340,20 +341,26 @@ class TrackWorker(Worker):
         return dict(self.stats)
 
 
-def _downscaled(frame, scale: float):  # noqa: ANN001, ANN202 - CapturedFrame in and out
-    """``frame`` resized by ``scale`` (< 1): the image by area averaging, depth by the nearest
-    sample (no mixing of near and far), intrinsics scaled with the image."""
+def _downscaled(msg: VideoFrame, intrinsics, world_from_camera,  # noqa: ANN001, ANN202
+                scale: float):
+    """``msg`` as a CapturedFrame resized by ``scale`` (< 1): the image by area averaging,
+    depth by the nearest sample (no mixing of near and far), intrinsics scaled with the
+    image. The depth is picked in the message's millimetres and only then turned into metres,
+    so the conversion runs on the tracked pixels alone (a quarter of a 1280x720 frame's at
+    640 px: the same values as converting first)."""
     import dataclasses
 
     import cv2
 
     from capture.calibration import fit_to_size
+    from rt.stages.convert import depth_mm_to_m
 
-    h, w = frame.image.shape[:2]
-    size = (max(1, round(w * scale)), max(1, round(h * scale)))
-    depth = None if frame.depth is None else cv2.resize(frame.depth, size,
-                                                         interpolation=cv2.INTER_NEAREST)
-    intr = None if frame.intrinsics is None else fit_to_size(frame.intrinsics, *size)
+    size = (max(1, round(msg.width * scale)), max(1, round(msg.height * scale)))
+    frame = message_to_frame(dataclasses.replace(msg, depth=None), intrinsics,
+                             world_from_camera)
+    depth = None if msg.depth is None else depth_mm_to_m(
+        cv2.resize(msg.depth, size, interpolation=cv2.INTER_NEAREST))
+    intr = None if intrinsics is None else fit_to_size(intrinsics, *size)
     return dataclasses.replace(frame, image=cv2.resize(frame.image, size,
                                                        interpolation=cv2.INTER_AREA),
                                depth=depth, intrinsics=intr)
@@ -403,12 +410,21 @@ class TrackBoxWorker(TrackWorker):
         return self._resampled(super().process(stream, msg))
 
     def _resampled(self, outs: Iterable[Emit]) -> list[Emit]:
-        out: list[Emit] = []
+        """outs with the 20 fps ``boxes`` of each ``boxes_cam`` frame, in the order they go
+        out: the generator's ``boxes`` first, then ``boxes_cam``, then ``tracks`` and
+        ``masks``, whose encoding (the masks' zlib, about 1 ms a frame at 640x480, when a
+        recorder or the web preview subscribes) then happens after the boxes have left
+        rather than on their way to the skeleton."""
+        boxes: list[Emit] = []
+        cam: list[Emit] = []
+        rest: list[Emit] = []
         for stream, m in outs:
-            out.append((stream, m))
             if stream == "boxes_cam" and isinstance(m, BoxFrame):
-                out += [("boxes", b) for b in self.boxes.push(m)]
-        return out
+                cam.append((stream, m))
+                boxes += [("boxes", b) for b in self.boxes.push(m)]
+            else:
+                rest.append((stream, m))
+        return boxes + cam + rest
 
     def flush(self) -> Iterable[Emit]:
         return self._resampled(super().flush())

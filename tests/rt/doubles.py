@@ -33,7 +33,9 @@ def box_frame(frame_id: int, capture_ns: int | None = None, x: float = 0.0,
 
 
 class TickSource(Worker):
-    """A source of BoxFrames on stream ``boxes_cam`` at ``rate`` Hz (params: rate)."""
+    """A source of BoxFrames on stream ``boxes_cam`` at ``rate`` Hz (params: rate, ``open_s``:
+    seconds its open takes, a source slow to start such as a camera or an import on a busy
+    machine)."""
 
     OUTPUTS: ClassVar[tuple[str, ...]] = ("boxes_cam",)
     SOURCE: ClassVar[bool] = True
@@ -42,6 +44,11 @@ class TickSource(Worker):
         super().__init__(**params)
         self.period = 1.0 / float(params.get("rate", 50.0))
         self.n = 0
+        self.next = time.monotonic()
+
+    def open(self, ctx) -> None:  # noqa: ANN001
+        super().open(ctx)
+        time.sleep(float(self.params.get("open_s", 0.0)))
         self.next = time.monotonic()
 
     def produce(self, timeout_s: float) -> Iterable[Emit]:

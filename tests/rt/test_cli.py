@@ -54,6 +54,10 @@ def test_demo_prints_the_latency_summary_and_writes_its_outputs(demo_run) -> Non
     steps = rep["steps_ms"]["track"]
     assert {"segment", "boxes", "window", "total"} <= set(steps) and steps["total"]["n"] >= 2
     assert rep["cpu_ms"]["track"]["n"] == rep["proc_ms"]["track"]["n"]
+    # ...and how long each frame waited for it (from the capture stage's publication): part
+    # of the track stage's latency, never more of it than the latency itself
+    assert rep["wait_ms"]["track"]["n"] == rep["proc_ms"]["track"]["n"]
+    assert 0 <= rep["wait_ms"]["track"]["p50"] <= rep["stages_ms"]["track"]["p50"]
     assert "track steps ms (p50/p95): track " in r.stdout
     assert rep["outputs"]["preview_frames"] >= 2
     import cv2

@@ -39,10 +39,12 @@ def test_report_codec_validates() -> None:
     rep = {"t": "report", "stage": "a", "pid": 1, "counters": {"dropped": 2}, "proc_ms": [1.5],
            "snapshot": None}
     assert decode_report(encode_report(rep))["counters"] == {"dropped": 2}
-    timed = {**rep, "cpu_ms": [0.5], "steps_ms": {"segment": [1.0, 2.0]}}
+    timed = {**rep, "cpu_ms": [0.5], "wait_ms": [3.0], "steps_ms": {"segment": [1.0, 2.0]}}
     assert decode_report(encode_report(timed))["steps_ms"] == {"segment": [1.0, 2.0]}
+    assert decode_report(encode_report(timed))["wait_ms"] == [3.0]
     for bad in ({"t": "x"}, {**rep, "counters": {"a": "b"}}, {**rep, "proc_ms": "no"},
                 {**rep, "snapshot": [1]}, {**rep, "pid": "1"}, {**rep, "cpu_ms": [-1.0]},
+                {**rep, "wait_ms": [float("inf")]}, {**rep, "wait_ms": "no"},
                 {**rep, "steps_ms": {"a": [float("nan")]}}, {**rep, "steps_ms": [1.0]},
                 {**rep, "steps_ms": {f"s{i}": [1.0] for i in range(40)}}):
         with pytest.raises(ValueError):
@@ -113,3 +115,15 @@ def test_load_worker_names() -> None:
     assert load_worker("box").__name__ == "BoxWorker"
     with pytest.raises(ValueError, match="not a Worker"):
         load_worker("rt.messages:BoxFrame")
+
+
+def test_the_wait_before_processing_counts_from_the_last_stamp() -> None:
+    from rt.runner import waited_ms
+    from tests.rt.doubles import box_frame
+
+    m = box_frame(1, capture_ns=1_000_000_000)
+    assert waited_ms(m, now_ns=1_050_000_000) == pytest.approx(50.0)  # no stamps: from capture
+    stamped = m.with_stamp("capture")
+    sent = stamped.stamps[-1][1]
+    assert waited_ms(stamped, now_ns=sent + 7_000_000) == pytest.approx(7.0)
+    assert waited_ms(stamped, now_ns=sent - 1) == 0.0  # clocks of two machines: never < 0

@@ -73,6 +73,19 @@ def test_capture_stage_sends_frames_with_depth_in_mm(scene) -> None:
     assert ids == [3, 4]
 
 
+def test_depth_goes_to_mm_and_back_with_unknown_pixels_as_zero() -> None:
+    from rt.stages.convert import depth_m_to_mm, depth_mm_to_m
+
+    m = np.array([[0.5, 1.0004, 1.0006, np.nan], [np.inf, -1.0, 0.0, 65.536],
+                  [65.5, 0.0004, 2.0, 3.25]], np.float32)
+    mm = depth_m_to_mm(m)
+    assert mm.dtype == np.uint16
+    assert mm.tolist() == [[500, 1000, 1001, 0], [0, 0, 0, 0], [65500, 0, 2000, 3250]]
+    back = depth_mm_to_m(mm)
+    assert back.dtype == np.float32 and np.isnan(back[0, 3]) and np.isnan(back[1]).all()
+    np.testing.assert_allclose(back[2, [0, 2, 3]], [65.5, 2.0, 3.25], rtol=1e-6)
+
+
 def test_track_stage_clicks_before_frame_zero_give_boxes(scene, clicks_text) -> None:
     from rt.control import clicks_to_messages
 

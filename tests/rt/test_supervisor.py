@@ -171,3 +171,22 @@ def test_a_remote_stage_over_tcp_with_curve(run_dir, supervisors, tmp_path) -> N
     finally:
         remote.terminate()
         remote.wait(5)
+
+
+def test_a_timed_run_counts_from_the_sources_start_not_their_import(run_dir,
+                                                                    supervisors) -> None:
+    """``seconds`` is the time the graph runs with its source open: a source whose start
+    takes 2 s (a camera, imports on a busy machine) still gets its whole 1 s run."""
+    from rt.config import GraphConfig
+
+    cfg = tick_graph_config(str(run_dir), seconds=1.0)
+    cfg.stages[0].params["open_s"] = 2.0
+    GraphConfig.__post_init__(cfg)
+    sup = Supervisor(cfg, outputs=["relayed"], status=False)
+    supervisors.append(sup)
+    t0 = time.monotonic()
+    rep = sup.run()
+    took = time.monotonic() - t0
+    assert took > 2.9, took  # the source's start, then its second
+    n = rep["glass_to_relayed_ms"]["n"]
+    assert n >= 12, n  # about 20 box frames at 20 fps in the 1 s after the source said hello

@@ -1,6 +1,6 @@
 """The track stage with the box stage's resampling in its process (kind ``track_boxes``):
-the 20 fps grid, skipping the camera frames the grid does not need, and the per-step times
-it reports."""
+the 20 fps grid, skipping the camera frames the grid does not need, the order its outputs
+leave in (the generator's boxes first), and the per-step times it reports."""
 
 from __future__ import annotations
 
@@ -58,7 +58,12 @@ def test_live_track_boxes_skips_one_frame_in_three_and_keeps_the_20fps_grid(
         w.on_control(c)
     outs = []
     for i in range(13):
-        outs += list(w.process("video", video(scene, i)))
+        got = list(w.process("video", video(scene, i)))
+        streams = [s for s, _ in got]
+        if i > 0 and streams:  # the generator's boxes leave first, the masks' encoding last
+            assert streams[0] == "boxes" and streams[-1] == "masks", streams
+            assert streams.index("boxes_cam") < streams.index("tracks"), streams
+        outs += got
     cam = [m.frame_id for s, m in outs if s == "boxes_cam"]
     assert cam == [0, 1, 3, 4, 6, 7, 9, 10, 12]
     assert w.counters()["skipped"] == 4
@@ -140,6 +145,7 @@ def test_the_summary_shows_where_the_track_stage_spends_its_time() -> None:
     s = {"p50": 10.0, "p95": 20.0, "p99": 30.0, "max": 40.0, "n": 5}
     rep = {"glass_to_skeleton_ms": s, "stages_ms": {"track": s},
            "proc_ms": {"track": {**s, "p50": 60.0}}, "cpu_ms": {"track": {**s, "p50": 40.0}},
+           "wait_ms": {"track": {**s, "p50": 16.0}},
            "steps_ms": {"track": {"segment": s, "boxes": {**s, "p50": 25.0}}},
            "fps": {"skeleton": 20.0}, "drops": {"track": {"dropped": 3}},
            "skipped": {"track": 100}}
@@ -148,4 +154,6 @@ def test_the_summary_shows_where_the_track_stage_spends_its_time() -> None:
     text = out.getvalue()
     assert "processing per message ms, wall (CPU) p50/p95: track 60.0/20.0 (40.0/20.0)" in text
     assert "track steps ms (p50/p95): segment 10.0/20.0, boxes 25.0/20.0" in text
+    assert "queued before processing ms (p50/p95; from the stage before's publication): " \
+           "track 16.0/20.0" in text
     assert "not processed): track 100" in text and "drops: track {'dropped': 3}" in text
