@@ -40,7 +40,7 @@ def _headline(r: dict[str, Any]) -> dict[str, Any]:
 def latency_table(runs: list[dict[str, Any]]) -> list[str]:
     rows = ["| run | source | input fps | output fps | glass-to-output p50 / p95 / p99 / max "
             "ms (n) | glass-to-boxes p50 / p95 ms | frames dropped: track / source / generator "
-            "| vs normal p95 |", "|---|---|---|---|---|---|---|---|"]
+            "| source's CPU % of a core | vs normal p95 |", "|---|---|---|---|---|---|---|---|---|"]
     base = _headline(runs[0]).get("p95") if runs else None
     for r in runs:
         s, src, d = _headline(r), r["source"], r["drops"]
@@ -55,16 +55,19 @@ def latency_table(runs: list[dict[str, Any]]) -> list[str]:
             f"{d.get('track', {}).get('dropped', 0)} / "
             f"{d.get('capture', {}).get('source_dropped', 0)} / "
             f"{d.get('generator', {}).get('dropped_stale', 0)} | "
+            f"{_f(r.get('processes', {}).get('capture', {}).get('cpu_percent'))} | "
             f"{'x' + _f(ratio, 2) if ratio else '-'} |")
     return rows
 
 
 def stage_table(r: dict[str, Any]) -> list[str]:
     rows = ["| stage | latency p50 / p95 ms (queue + work + transport) | queued p50 / p95 ms | "
-            "processing p50 / p95 ms | CPU % of a core | peak RSS MiB |",
+            "processing p50 / p95 ms (generator: its window) | CPU % of a core | peak RSS MiB |",
             "|---|---|---|---|---|---|"]
     for name, s in r["stages_ms"].items():
-        p = r["process_ms"].get(name, {})
+        # the live generator works in its tick, one window for what arrived: its window time
+        p = (r.get("steps_ms", {}).get(name, {}).get("window")
+             or r["process_ms"].get(name, {}))
         q = r.get("queue_ms", {}).get(name, {})
         proc = r["processes"].get(name, {})
         rows.append(f"| {name} | {_f(s['p50'], 1)} / {_f(s['p95'], 1)} | "
@@ -140,14 +143,20 @@ def write_results(path: Path, out: Path, runs: list[dict[str, Any]],
           "generator refused after waiting more than 250 ms in its own queue (counted from "
           "the track stage's publication, not from the glass: a late frame from a slow track "
           "stage is still generated, so glass-to-skeleton is not censored by its age; when "
-          "the output fps is far below 20, the glass-to-boxes column says why).", "",
+          "the output fps is far below 20, the glass-to-boxes column says why). The source's "
+          "CPU is the capture stage process's: for the synthetic scene that is mostly its "
+          "renderer, which shares the cores with the stages (a webcam's reader costs far "
+          "less), so a faster or larger synthetic source also takes CPU from them.", "",
           *latency_table(runs)]
     if compare:
         L += ["", f"![latency, normal vs overload]({_rel(compare, base)})"]
     if normal:
         L += ["", "### Where the latency goes (normal run)", "",
               "A stage's latency is the time from the previous stamp to its own: waiting for "
-              "the CPU and for its input, its work, and the transport. The box window "
+              "the CPU and for its input, its work, and the transport; the queued column is "
+              "the first part alone, per message from the previous stage's publication to "
+              "the start of this stage's processing (the input queue, the previous message's "
+              "work, the transport). The box window "
               "(capture/window.py) is causal by default, so the track stage's figure is its "
               "queue and work alone; with `--window-delay N` it also holds the look-ahead (the "
               "boxes of frame t leave when frame t + N has been processed, so each frame of "

@@ -17,8 +17,12 @@ def _latency(label: str, p95: float, png: Path, n: int = 40) -> dict:
             "source": {"source": "synthetic", "width": 640, "height": 480, "fps": 30.0},
             "fps": {"input": 30.0, "source": 30.0, "skeleton": 20.0},
             "drops": {"track": {"dropped": 7}, "capture": {}, "generator": {}},
-            "stages_ms": {"track": summary}, "process_ms": {"track": summary},
+            "stages_ms": {"track": summary, "generator": summary},
+            "process_ms": {"track": summary, "generator": {**summary, "p50": 0.1, "p95": 0.2}},
+            "steps_ms": {"generator": {"window": {**summary, "p50": 15.0, "p95": 20.0}}},
+            "queue_ms": {"track": {**summary, "p50": 12.0, "p95": 30.0}},
             "processes": {"track": {"cpu_percent": 80.0, "peak_rss_mb": 150.0},
+                          "capture": {"cpu_percent": 40.0, "peak_rss_mb": 400.0},
                           "supervisor": {"cpu_percent": 2.0, "peak_rss_mb": 400.0}},
             "png": str(png), "onnxruntime_providers": ["CPUExecutionProvider"],
             "timeline": [[i / 20, p95 * (0.7 + 0.3 * (i % 5) / 4)] for i in range(n)],
@@ -51,6 +55,11 @@ def test_results_markdown_and_comparison_figure(tmp_path: Path) -> None:
     assert "overload x1.10" in md and "rate2x no output" in md and "| not met |" in md
     assert "](figures/latency_compare.png)" in md and "](figures/latency_normal.png)" in md
     assert "These figures are pessimistic" in md  # others used 50 % of the CPU
+    # the source's own CPU beside each run (the synthetic renderer shares the cores), and
+    # each stage's queue apart from its processing
+    assert "| source's CPU % of a core | vs normal p95 |" in md and "| 40 | x1.10 |" in md
+    assert "| track | 72.0 / 90.0 | 12.0 / 30.0 | 72.0 / 90.0 | 80 | 150 |" in md
+    assert "| generator | 72.0 / 90.0 | - / - | 15.0 / 20.0 | - | - |" in md  # its window
     assert "Not measured in this run: skipped (test)." in md
     assert "dancingbox bench latency --label normal    # 35 s, exit 0" in md
     assert "| RTX 4090 | 10 s | 160 s | 16 |" in md
