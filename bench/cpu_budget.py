@@ -13,7 +13,8 @@ skeleton, on the built-in synthetic scene (RGB-D unless ``--mono``):
   30 fps in, 20 fps out), whose frame-to-frame motion is larger;
 * ``resample``: the 20 fps box resampling per processed frame;
 * ``generator``: one streaming window of the shipped generator (``--model-dir``) per 20 fps
-  box frame, on the ground-truth boxes (onnxruntime, one thread as the stage runs it).
+  box frame, on the ground-truth boxes (onnxruntime, one thread as the stage runs it), once
+  its windows have the live length (its box context filled: 2 s for the shipped model).
 
 and prints median / p95 ms per call with the cores each needs at the live rates (render at the
 camera rate, track at the rate it runs, generator at 20 fps), and their sum against the
@@ -111,7 +112,7 @@ def measure(frames: int, depth: bool = True, model_dir: str | None = None,
     live_rate = fps * sum(keep[1:]) / max(len(keep) - 1, 1)
     out["track_live"] = _row(rows["track_live"], round(live_rate, 2))
     out["resample"] = _row(rows["resample"], round(live_rate, 2))
-    gen = _generator_ms(grabbed, fps, model_dir)
+    gen = _generator_ms(scene, fps, model_dir, round(frames * BOX_FPS / fps))
     if isinstance(gen, str):
         out["generator_unavailable"] = gen
     else:
@@ -123,8 +124,20 @@ def measure(frames: int, depth: bool = True, model_dir: str | None = None,
     return out
 
 
-def _generator_ms(grabbed: list, fps: float, model_dir: str | None) -> list[float] | str:
-    """CPU ms per streaming window on the scene's true boxes at 20 fps, or why not."""
+#: Fewest steady-state generator windows timed, whatever ``--frames`` is.
+MIN_WINDOWS = 20
+
+
+def _generator_ms(scene, fps: float, model_dir: str | None,  # noqa: ANN001 - SyntheticScene
+                  windows: int) -> list[float] | str:
+    """CPU ms per streaming window on the scene's true boxes at 20 fps (``windows`` of them,
+    at least :data:`MIN_WINDOWS`), or why not. Only windows of the live length are timed:
+    the generator's first windows, while its ``context`` / ``history`` of box frames fills
+    (39 frames, 2 s, for the shipped model), are shorter and cost about half as much (6 ms
+    against 14 ms a window measured), so a median over them understated the live cost. The
+    boxes come from the scene's poses (no rendering needed for the frames beyond the
+    rendered ones)."""
+    from models.geometry import box_to_corners
     from rt.stages.generator_stage import availability, default_model_dir
 
     why = availability(model_dir)
@@ -133,17 +146,17 @@ def _generator_ms(grabbed: list, fps: float, model_dir: str | None) -> list[floa
     from models.inference import StreamingGenerator
 
     gen = StreamingGenerator.load(model_dir or default_model_dir(), threads=1)
-    step = fps / BOX_FPS
+    warm = max(gen.cfg.history, gen.cfg.context) + 2  # windows before one is full length
     times = []
-    n = int(len(grabbed) / step)
-    for j in range(n):
-        g = grabbed[min(int(round(j * step)), len(grabbed) - 1)].gt
-        corners = np.asarray(g.corners, np.float32)
+    for j in range(warm + max(windows, MIN_WINDOWS)):
+        pose = scene.part_poses(round(j * fps / BOX_FPS))
+        corners = box_to_corners(pose[:, :3, 3], pose[:, :3, :3],
+                                 scene.half_extents).astype(np.float32)
         outs, ms = _cpu_ms(lambda j=j, c=corners: gen.push(
             j, round(j * 1e9 / BOX_FPS), c, np.ones(len(c), bool)))
-        if outs:
+        if outs and j >= warm:
             times.append(ms)
-    return times[2:] if len(times) > 4 else times  # the first windows are shorter
+    return times
 
 
 def run(args: argparse.Namespace) -> int:
