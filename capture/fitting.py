@@ -29,14 +29,21 @@ again now and then and replaces a box it explains clearly better.
 
 Monocular, touching parts are a *puppet* (``articulate``): at the prompt they form a tree from
 the part touching most others (:meth:`PartFitter.settle`); that root starts upright, turned to
-the heading its own outline and its limbs' outlines fit best
-(:func:`capture.silhouette.upright_outline_box`), every other part turned like its parent, a
-limb (an elongated box) then swung without twist to its mask's direction, each with the centre
-and extents that fit its outline in that orientation (:func:`capture.silhouette.box_fit_at`).
-Per frame the root is steered part of the way to its outline's upright box (the tracks give the
-turn from frame to frame, the outline holds the heading), and a limb turns with its parent,
-swung to its mask's direction (neither its outline nor its few tracks show its turn about its
-own long axis); their tracks are re-anchored on the turned boxes.
+the heading that its own outline and its limbs' outlines and the face shading of it and its
+limbs fit best (:func:`capture.upright.upright_outline_box`; the shading needs the frame's
+image), every other part turned like its parent, a limb (an elongated box) then swung without
+twist to its mask's direction, each with the centre and extents that fit its outline in that
+orientation (:func:`capture.upright.box_fit_at`). Per frame a *standing* part (the root, and a
+child that is not a limb: a head) is steered part of the way to its own upright box every
+``root_steer_every`` frames (the tracks give the turn from frame to frame, the outline and
+shading hold the heading), and held near its prompt height above the ground
+(:meth:`PartFitter._hold_height`: its depth along the viewing ray is what PnP gets wrong); a limb
+turns with its parent, swung to its mask's direction (neither its outline nor its few tracks
+show its turn about its own long axis), and is held near where its parent's frame held it
+(:meth:`PartFitter._hold_joints`); their tracks are re-anchored on the moved boxes. A
+standing part whose last heading search agreed with its tracked pose (``confirm_deg``) is not
+low-confidence until its next search. The puppet model's methods are in
+:class:`capture.puppet_model.PuppetModel`.
 
 Monocular, the anchors start on a shape prior (:mod:`capture.lifting`, the relief guess) and
 become the part's *structure* (:mod:`capture.sfm`): each frame's PnP pose and tracks are offered
@@ -63,29 +70,26 @@ import numpy as np
 
 from capture.boxes import BoxConfig, Measurement, PartBox, surface_points
 from capture.lifting import backproject, base_pixel, pixels_to_rays, ray_ground_depth, sample_depth
+from capture.puppet_model import PuppetModel
 from capture.sfm import PartStructure, SfmConfig
 from capture.silhouette import (
     CoverMap,
-    OutlineBox,
     OutlineInitConfig,
     SilhouetteConfig,
     better_outline_box,
-    box_fit_at,
     outline_box_hypotheses,
     outline_points,
     refine_silhouette,
-    upright_outline_box,
     usable_outline,
 )
 from capture.tracking import LKTracker
 from capture.types import CameraIntrinsics
+from capture.upright import UprightConfig
 from models.geometry import (
-    axis_angle_to_matrix,
     box_symmetries,
     box_to_corners,
     invert_transform,
     make_transform,
-    matrix_to_axis_angle,
     project_points,
     surface_box,
     transform_points,
@@ -95,13 +99,6 @@ _SYMMETRIES = box_symmetries()
 
 
 _COORDS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # image shape -> x, y
-
-
-def _limb_axis(half: np.ndarray, ratio: float) -> int | None:
-    """The long axis of a box with half extents half (3,) when it is a limb (at least ratio x
-    each other one), else None."""
-    i = int(np.argmax(half))
-    return i if half[i] >= ratio * float(np.sort(half)[1]) else None
 
 
 def label_stats(labels: np.ndarray, n_parts: int) -> tuple[np.ndarray, np.ndarray]:
@@ -166,10 +163,36 @@ class FitConfig:
     limb_ratio: float = 1.6  # ... a box this elongated is a limb
     limb_mask_ratio: float = 1.6  # ... and its mask must be this elongated to show its direction
     join_limbs: bool = True  # the root's heading from its limbs' outlines too
-    root_steer: float = 0.5  # per frame, the root turns this share towards its outline's box
+    # a child part that is not a limb (a head) stands too: it is steered to its own upright
+    # heading like the root (upper4 walk/fast/late/slow mono 13.8/15.8/12.1/6.7 -> 10.8/12.9/
+    # 7.6/6.5 deg); it starts turned like its parent (started at its own upright box, the
+    # cube-like head of upper4 slow took its mirror heading: 6.3 -> 15.0 deg)
+    stand_children: bool = True
+    root_steer: float = 0.5  # a standing part turns this share towards its upright box
     root_steer_max_deg: float = 30.0  # ... when that is at most this far
-    root_steer_every: int = 1  # ... every this many frames (its outline search: ~7 ms CPU)
+    # a standing part whose tracked pose its last heading search (outline and shading: an
+    # independent measurement) found within this is not resting on the relief guess alone:
+    # not low-confidence until its next search
+    confirm_deg: float = 8.0
+    # ... each standing part every this many frames, staggered (the i-th on frames i, i +
+    # every, ..): its outline and shading search costs ~5-15 ms (a root with 4 limbs). bench/
+    # capture_stages.py mono humanoid6 boxes stage p50 / p95 ms, interleaved, load 3: before
+    # the shading 13.8-14.6 / 17-19; every 3: 17.4-18.9 / 31-35; every 5: 13.9-14.9 / 27-28
+    root_steer_every: int = 5
+    # the root's heading: outline and face shading (capture.upright; its shading needs the
+    # image: settle / measure_all given one)
+    upright: UprightConfig = field(default_factory=UprightConfig)
     contact_min_px: int = 6  # mask pixels of two parts this close (3 px) make them neighbours
+    # a standing part (root, head) keeps its prompt height above the ground within
+    # height_slack_m: per frame it slides this share of the way along its ray (_hold_height)
+    hold_height: float = 0.5
+    height_slack_m: float = 0.03
+    height_max_m: float = 0.3  # ... by at most this (further: not this part's height error)
+    # a child (limb) stays within joint_slack_m of where its parent's frame held its centre at
+    # the prompt, sliding this share along its ray per frame (_hold_joints); a swinging leg's
+    # centre moves ~2 cm, a waving arm's ~6 cm
+    hold_joint: float = 0.5
+    joint_slack_m: float = 0.04
     redetect_margin_px: float = 0.3
     redetect_size: float = 1.6  # ... and with each sorted half extent within this factor
     retri_frames: int = 8  # monocular: frames of poses and pixels kept to re-triangulate anchors
@@ -195,7 +218,7 @@ class FitConfig:
     boxes: BoxConfig = field(default_factory=BoxConfig)
 
 
-class PartFitter:
+class PartFitter(PuppetModel):
     """Per-part boxes and their per-frame fit (module docstring).
 
     intr: camera intrinsics; world_from_camera: (4, 4).
@@ -227,6 +250,9 @@ class PartFitter:
         self.rebased: list[bool] = []  # part frame moved onto a box re-made this frame
         self.parent: list[int] = []  # per part (monocular puppet): its parent part, -1 a root
         self._rel: dict[int, np.ndarray] = {}  # part -> (3, 3) its rotation in its parent's
+        self._height: dict[int, float] = {}  # standing part -> its box centre's height (world Y)
+        self._agreed: dict[int, int] = {}  # standing part -> frame its heading search agreed
+        self._joint: dict[int, np.ndarray] = {}  # child -> (3,) its box centre, parent frame
 
     def add_part(self) -> None:
         self.parts.append(None)
@@ -411,245 +437,6 @@ class PartFitter:
         self._outlined[k] = outlined
         return True
 
-    # ------------------------------------------------------------------ puppet model
-
-    def _tree(self, labels: np.ndarray) -> list[int]:
-        """Parent of each part (-1: a root): parts whose masks come within 3 px of each other
-        (``contact_min_px`` pixels) touch; from the part touching most others (ties: the
-        larger), each part's parent is the part it was first reached from (breadth first)."""
-        n = len(self.parts)
-        touch = np.zeros((n, n), int)
-        kernel = np.ones((7, 7), np.uint8)
-        for k in range(n):
-            m = (labels == k + 1).astype(np.uint8)
-            if not m.any():
-                continue
-            ring = cv2.dilate(m, kernel) > 0
-            touch[k] = np.bincount(labels[ring], minlength=n + 1)[1:n + 1]
-        touch[np.arange(n), np.arange(n)] = 0
-        adj = (touch >= self.cfg.contact_min_px) & (touch.T >= self.cfg.contact_min_px)
-        area = np.bincount(labels.ravel(), minlength=n + 1)[1:n + 1]
-        parent = [-1] * n
-        seen = np.zeros(n, bool)
-        for _ in range(n):
-            rest = [k for k in range(n) if not seen[k] and self.parts[k] is not None]
-            if not rest:
-                break
-            root = max(rest, key=lambda k: (int(adj[k].sum()), int(area[k])))
-            seen[root] = True
-            queue = [root]
-            while queue:
-                p = queue.pop(0)
-                for c in np.flatnonzero(adj[p] & ~seen):
-                    if self.parts[c] is None:
-                        continue
-                    seen[c] = True
-                    parent[int(c)] = p
-                    queue.append(int(c))
-        return parent
-
-    def _order(self) -> list[int]:
-        """Parts with a parent, parents before children."""
-        out, done = [], {k for k, p in enumerate(self.parent) if p < 0}
-        while True:
-            new = [k for k, p in enumerate(self.parent) if p >= 0 and k not in done and p in done]
-            if not new:
-                return out
-            out += new
-            done.update(new)
-
-    def settle(self, labels: np.ndarray, tracker: LKTracker) -> list[int]:
-        """Monocular prompt (``articulate``): the puppet model's starting boxes (FitConfig).
-        The root, unless started from its own outline, gets the upright box that fits its
-        outline (:func:`capture.silhouette.upright_outline_box`); every other part is turned
-        like its parent (a limb then swung to its mask's direction) and given the centre and
-        extents that fit its outline in that orientation; their tracks are re-anchored.
-        Returns the parts whose box changed."""
-        if not self.cfg.articulate or self.cfg.outline_init is None:
-            return []
-        self.parent = self._tree(labels)
-        cam_from_world = invert_transform(self.world_from_camera)
-        labels, kmat = self._crop(labels)
-        changed = []
-        for k in [k for k, p in enumerate(self.parent) if p < 0] + self._order():
-            box = self.parts[k]
-            if box is None or self._outlined[k] or (self.parent[k] < 0 and k not in self.parent):
-                continue  # (a part touching none: no puppet)
-            mask = labels == k + 1
-            cam = cam_from_world @ box.world_from_part
-            z = float((cam @ np.append((box.lo + box.hi) / 2, 1.0))[2])
-            if z <= 0.05:
-                continue
-            if self.parent[k] < 0:
-                got = self._upright(k, labels, kmat, z, cam_from_world)
-            else:
-                par = self.parts[self.parent[k]]
-                rot = cam_from_world[:3, :3] @ par.world_from_part[:3, :3]
-                got = box_fit_at(kmat, mask, rot, z, self.cfg.outline_init, self.cfg.silhouette)
-                if got is not None and _limb_axis(got.half, self.cfg.limb_ratio) is not None:
-                    swung = self._swing(rot, _limb_axis(got.half, self.cfg.limb_ratio),
-                                        got.pose[:3, 3], mask, kmat)
-                    if swung is not None:
-                        got = box_fit_at(kmat, mask, swung, z, self.cfg.outline_init,
-                                         self.cfg.silhouette)
-            if got is None:
-                continue
-            box.world_from_part = self.world_from_camera @ got.pose
-            box.lo, box.hi = -got.half, got.half
-            self.anchor(k, tracker, None)
-            changed.append(k)
-        self._remember_rel()
-        return changed
-
-    def _crop(self, labels: np.ndarray, margin_px: int = 8) -> tuple[np.ndarray, np.ndarray]:
-        """(labels over the parts' bounding box + margin_px, the intrinsics matrix (3, 3) of
-        that crop): the puppet model's mask work at a fraction of the image."""
-        x, y, w, h = cv2.boundingRect(labels)
-        x0, y0 = max(x - margin_px, 0), max(y - margin_px, 0)
-        kmat = self.intr.matrix.copy()
-        kmat[0, 2] -= x0
-        kmat[1, 2] -= y0
-        return labels[y0:y + h + margin_px, x0:x + w + margin_px], kmat
-
-    def _upright(self, k: int, labels: np.ndarray, kmat: np.ndarray, z: float,
-                 cam_from_world: np.ndarray) -> OutlineBox | None:
-        """Root k's upright box from its outline (and its limbs': ``join_limbs``) at camera
-        depth z (:func:`capture.silhouette.upright_outline_box`); labels and kmat (3, 3) of
-        one image or crop."""
-        mask = labels == k + 1
-        joined = [self._joined(j, labels, cam_from_world) for j, p in enumerate(self.parent)
-                  if p == k] if self.cfg.join_limbs else []
-        return upright_outline_box(kmat, mask, z, cam_from_world[:3, :3],
-                                   self.cfg.outline_init, (labels > 0) & ~mask,
-                                   self.cfg.silhouette,
-                                   joined=[j for j in joined if j is not None])
-
-    def _steer_root(self, tracker: LKTracker, labels: np.ndarray,
-                    meas: list[Measurement | None]) -> None:
-        """Monocular puppet model per frame: each measured root's rotation is turned a share
-        ``root_steer`` of the way to the upright box that fits its outline (the one of the
-        box's symmetric frames nearest to it, if within ``root_steer_max_deg``): the tracks
-        give the turn from frame to frame, the outline holds the heading against their drift
-        (and against a wrong start). Its tracks are re-anchored on the turned box."""
-        cam_from_world = invert_transform(self.world_from_camera)
-        labels, kmat = self._crop(labels)
-        for k, p in enumerate(self.parent):
-            box = self.parts[k]
-            if p >= 0 or k not in self.parent or meas[k] is None or box is None:
-                continue
-            mid = (box.lo + box.hi) / 2
-            cam = cam_from_world @ meas[k].pose
-            z = float((cam @ np.append(mid, 1.0))[2])
-            got = self._upright(k, labels, kmat, z, cam_from_world) if z > 0.05 else None
-            if got is None:
-                continue
-            r = cam[:3, :3]
-            target = max((got.pose[:3, :3] @ m for m in _SYMMETRIES),
-                         key=lambda t: np.trace(r.T @ t))
-            turn = matrix_to_axis_angle(target @ r.T)
-            if np.degrees(np.linalg.norm(turn)) > self.cfg.root_steer_max_deg:
-                continue
-            r_new = axis_angle_to_matrix(self.cfg.root_steer * turn) @ r
-            centre = (cam @ np.append(mid, 1.0))[:3]
-            cam_new = make_transform(r_new, centre - r_new @ mid)
-            m = meas[k]
-            meas[k] = Measurement(self._turn(k, tracker, self.world_from_camera @ cam_new),
-                                  m.quality, m.faces, m.n_points)
-
-    def _turn(self, k: int, tracker: LKTracker, pose: np.ndarray) -> np.ndarray:
-        """Put part k's box at pose (4, 4) world_from_part and anchor its tracks anew on it
-        (their old anchors rest on the old box: the next PnP would turn it back).
-        Returns pose."""
-        self.parts[k].world_from_part = pose
-        self.anchor(k, tracker, None)
-        return pose
-
-    def _joined(self, k: int, labels: np.ndarray, cam_from_world: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, float] | None:
-        """(mask, others, camera depth) of part k for its root's heading when its mask is a
-        limb's (elongated: limb_mask_ratio), else None."""
-        mask = labels == k + 1
-        box = self.parts[k]
-        if box is None or self._major_axis(mask) is None:
-            return None
-        z = float((cam_from_world @ box.world_from_part @ np.append((box.lo + box.hi) / 2,
-                                                                    1.0))[2])
-        return (mask, (labels > 0) & ~mask, z) if z > 0.05 else None
-
-    def _major_axis(self, mask: np.ndarray) -> np.ndarray | None:
-        """Unit image direction (2,) of the mask's major axis, or None when the mask is small
-        (follow_min_px) or not elongated (limb_mask_ratio)."""
-        m = cv2.moments(mask.view(np.uint8), binaryImage=True)
-        if m["m00"] < self.cfg.follow_min_px:
-            return None
-        cov = np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / m["m00"]
-        val, vec = np.linalg.eigh(cov + 1e-9 * np.eye(2))
-        if val[1] < self.cfg.limb_mask_ratio ** 2 * max(val[0], 1e-9):
-            return None
-        return vec[:, 1]
-
-    def _swing(self, rot: np.ndarray, axis: int, centre: np.ndarray, mask: np.ndarray,
-               kmat: np.ndarray) -> np.ndarray | None:
-        """The rotation rot (3, 3) camera_from_part turned without twist so that its axis
-        ``axis`` lies in the plane of the camera centre and the mask's major axis (through
-        the part's centre (3,) camera): the 3D direction nearest to the old one that images
-        along the mask (kmat (3, 3): the intrinsics of the mask's image or crop). None when
-        the mask is not elongated enough (limb_mask_ratio)."""
-        major = self._major_axis(mask)
-        if major is None:
-            return None
-        px = project_points(kmat, centre[None])[0]
-        ends = np.stack([px, px + 10.0 * major])
-        rays = np.concatenate([(ends - kmat[:2, 2]) / [kmat[0, 0], kmat[1, 1]],
-                               np.ones((2, 1))], axis=1)
-        n = np.cross(rays[0], rays[1])
-        n /= max(np.linalg.norm(n), 1e-12)
-        a = rot[:, axis]
-        d = a - (a @ n) * n
-        if np.linalg.norm(d) < 0.2:  # the axis points along the view: the mask cannot tell
-            return None
-        d /= np.linalg.norm(d)
-        w = np.cross(a, d)
-        ang = float(np.arctan2(np.linalg.norm(w), a @ d))
-        if np.linalg.norm(w) < 1e-9:
-            return rot
-        return axis_angle_to_matrix(w / np.linalg.norm(w) * ang) @ rot
-
-    def _remember_rel(self) -> None:
-        """Each part's rotation in its parent's frame, from their current boxes."""
-        for k, p in enumerate(self.parent):
-            if p >= 0 and self.parts[k] is not None and self.parts[p] is not None:
-                self._rel[k] = (self.parts[p].world_from_part[:3, :3].T
-                                @ self.parts[k].world_from_part[:3, :3])
-
-    def _articulate(self, tracker: LKTracker, labels: np.ndarray,
-                    meas: list[Measurement | None]) -> None:
-        """Monocular puppet model per frame: a limb measured with its parent turns with it (its
-        rotation in the parent's frame from the last frame), swung to its mask's direction;
-        its box centre stays where its own fit put it and its tracks are re-anchored."""
-        cam_from_world = invert_transform(self.world_from_camera)
-        labels, kmat = self._crop(labels)
-        for k in self._order():
-            p = self.parent[k]
-            box = self.parts[k]
-            if meas[k] is None or meas[p] is None or k not in self._rel:
-                continue
-            axis = _limb_axis(box.half, self.cfg.limb_ratio)
-            if axis is None:
-                continue
-            r_world = self.parts[p].world_from_part[:3, :3] @ self._rel[k]
-            mid = np.append((box.lo + box.hi) / 2, 1.0)
-            centre_w = (meas[k].pose @ mid)[:3]
-            rot = cam_from_world[:3, :3] @ r_world
-            swung = self._swing(rot, axis, (cam_from_world @ np.append(centre_w, 1.0))[:3],
-                                labels == k + 1, kmat)
-            r_world = self.world_from_camera[:3, :3] @ (rot if swung is None else swung)
-            box.world_from_part = meas[k].pose
-            pose = self._turn(k, tracker, make_transform(r_world, centre_w - r_world @ mid[:3]))
-            m = meas[k]
-            meas[k] = Measurement(pose, m.quality, m.faces, m.n_points)
-        self._remember_rel()
-
     def shows_more(self, k: int, labels: np.ndarray) -> bool:
         """Part k now shows ``regrow`` x the area its box was made from (it was partly hidden)."""
         return int(np.count_nonzero(labels == k + 1)) > self.cfg.regrow * self._init_area[k]
@@ -681,9 +468,10 @@ class PartFitter:
             out[k] = hull.reshape(-1, 2)
         return out
 
-    def measure_all(self, tracker: LKTracker, labels: np.ndarray,
-                    depth: np.ndarray | None) -> list[Measurement | None]:
-        """Measure every part this frame (module docstring) and remember how it went."""
+    def measure_all(self, tracker: LKTracker, labels: np.ndarray, depth: np.ndarray | None,
+                    image: np.ndarray | None = None) -> list[Measurement | None]:
+        """Measure every part this frame (module docstring) and remember how it went.
+        image: this frame (H, W, 3) uint8, for the monocular puppet root's face shading."""
         self.frame_no += 1
         self._stats = label_stats(labels, len(self.parts))
         self.rebased = [False] * len(self.parts)
@@ -698,9 +486,13 @@ class PartFitter:
                 for k in [k for k in self._pending if self._boxed_span[k] > 0]:
                     del self._pending[k]
             if self.cfg.articulate:
-                if self.cfg.root_steer > 0 and self.frame_no % self.cfg.root_steer_every == 0:
-                    self._steer_root(tracker, labels, meas)
+                if self.cfg.root_steer > 0:
+                    self._steer_root(tracker, labels, meas, image)
                 self._articulate(tracker, labels, meas)
+                if self.cfg.hold_height > 0:
+                    self._hold_height(tracker, meas)
+                if self.cfg.hold_joint > 0:
+                    self._hold_joints(tracker, meas)
             self._keep_together(meas)
             self.redetected = [False] * len(self.parts)
             if self.cfg.redetect_every and self.cfg.outline_init is not None:
@@ -717,7 +509,9 @@ class PartFitter:
                     self._remember_offset(k, labels)
                 locked = (self.cfg.silhouette is None or not self._outlined[k]
                           or self._lock_ok.get(k, False))
-                if (not (self.structure[k].confident or self._boxed_span[k] > 0)
+                agreed = (self.frame_no - self._agreed.get(k, -10**9)
+                          < max(self.cfg.root_steer_every, 1))
+                if (not (self.structure[k].confident or self._boxed_span[k] > 0 or agreed)
                         or m.n_points == 0 or not locked):
                     self.low_confidence[k] = True
                     m.quality = min(m.quality, self.cfg.low_quality)

@@ -190,7 +190,7 @@ class CapturePipeline:
             self.window.set_part(k, self.names[k], box.lo, box.hi)
             self.fitter.anchor(k, self.tracker, depth)
         if depth is None:  # monocular: the puppet model's starting boxes
-            for k in self.fitter.settle(labels, self.tracker):
+            for k in self.fitter.settle(labels, self.tracker, frame.image):
                 self.window.set_part(k, self.names[k], self.parts[k].lo, self.parts[k].hi)
         self._labels = labels
         ms = [Measurement(p.world_from_part, 1.0) if p is not None and k in seeds else None
@@ -225,7 +225,7 @@ class CapturePipeline:
         depth = self._depth(frame)
         lap("lift")
         events: list[CaptureEvent] = []
-        meas = fitter.measure_all(self.tracker, labels, depth)
+        meas = fitter.measure_all(self.tracker, labels, depth, img)
         for k in np.flatnonzero(fitter.rebased):  # monocular: a box re-made from its structure
             self.window.set_part(int(k), self.names[k], fitter.parts[k].lo, fitter.parts[k].hi)
         lap("boxes")

@@ -293,6 +293,7 @@ class OutlineInitConfig:
     extent_ridge: float = 1e-3  # box_fit_at: _support_fit's ridge
     view_axis_cos: float = 0.75  # box_fit_at: an axis this close to the view ray images along
     thickness_ratio: float = 0.7  # the others: its half extent is this x the smaller other one
+    nonneg: bool = True  # upright_outline_box: extents held >= 0 in the fit (_support_fit)
 
 
 _GRID_CACHE: dict[int, np.ndarray] = {}
@@ -465,13 +466,16 @@ def _support(mask: np.ndarray, others: np.ndarray | None, cfg: OutlineInitConfig
 
 
 def _support_fit(k: np.ndarray, u: np.ndarray, support: np.ndarray, centre_px: np.ndarray,
-                 depth_m: float, rots: np.ndarray, ridge: float = 0.0
+                 depth_m: float, rots: np.ndarray, ridge: float = 0.0, nonneg: bool = False
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Weak-perspective zonotope fit (:func:`outline_box_hypotheses`) of rotations (N, 3, 3)
     camera_from_part: RMS support residual (N,) px and (N, 5) (centre px (2), half (3) m).
     ridge: the extents' normal equations get ridge x their mean diagonal added: two axes that
     image along one direction (up, and towards a camera looking down at a part facing it)
-    share its length as the smallest extents that explain it, not at random."""
+    share its length as the smallest extents that explain it, not at random. nonneg: an
+    extent the unconstrained fit makes negative is held at 0 and the rest fitted again (two
+    passes), so the residual is that of the best box, not of a clipped solution (which can
+    be thousands of px at an orientation that fits well)."""
     x0 = np.array([(centre_px[0] - k[0, 2]) / k[0, 0], (centre_px[1] - k[1, 2]) / k[1, 1], 1.0])
     x0 *= depth_m
     jac = np.array([[k[0, 0] / depth_m, 0.0, -k[0, 0] * x0[0] / depth_m**2],
@@ -483,7 +487,19 @@ def _support_fit(k: np.ndarray, u: np.ndarray, support: np.ndarray, centre_px: n
     if ridge > 0:
         diag = np.einsum("nii->ni", ata[:, 2:, 2:]).mean(axis=1)
         ata[:, 2:, 2:] += ridge * diag[:, None, None] * np.eye(3)
-    x = np.linalg.solve(ata, np.einsum("nmi,m->ni", a, support)[..., None])[..., 0]
+    aty = np.einsum("nmi,m->ni", a, support)
+    x = np.linalg.solve(ata, aty[..., None])[..., 0]
+    if nonneg:
+        free = np.ones(x.shape, bool)
+        for _ in range(2):
+            neg = free & (x < 0.0)
+            neg[:, :2] = False
+            if not neg.any():
+                break
+            free &= ~neg
+            keep = free[:, :, None] & free[:, None, :]
+            ata_f = np.where(keep, ata, 0.0) + np.eye(5) * (~free)[:, None, :]
+            x = np.linalg.solve(ata_f, np.where(free, aty, 0.0)[..., None])[..., 0]
     x[:, 2:] = np.maximum(x[:, 2:], 0.0)
     res = np.sqrt(np.mean((np.einsum("nmi,ni->nm", a, x) - support) ** 2, axis=1))
     return res, x
@@ -564,101 +580,3 @@ def better_outline_box(k: np.ndarray, mask: np.ndarray, camera_from_part: np.nda
         return None
     now = outline_score(k, camera_from_part, lo, hi, sub, up, cfg, cover)
     return (got.pose, got.half) if got.score < now - margin_px and not got.flat else None
-
-
-_YAW_CACHE: dict[float, np.ndarray] = {}
-
-
-def upright_outline_box(k: np.ndarray, mask: np.ndarray, depth_m: float,
-                        camera_from_world_r: np.ndarray, cfg: OutlineInitConfig,
-                        others: np.ndarray | None = None, lock: SilhouetteConfig | None = None,
-                        step_deg: float = 2.0,
-                        joined: list[tuple[np.ndarray, np.ndarray, float]] = ()
-                        ) -> OutlineBox | None:
-    """The upright box (one axis along world up, +Y) that best explains a part's outline: its
-    turn about the vertical from the weak-perspective zonotope fit of its *own* outline
-    (:func:`outline_box_hypotheses`, every ``step_deg`` over 90 degrees: a quarter turn is a
-    symmetry of the box), its centre and extents then from its whole outline
-    (:func:`box_fit_at`). A touching part shows too little of its own outline to tell a free
-    orientation, but a standing part (a puppet on a table) needs only its heading, which the
-    slant of its own top and bottom edges shows. joined: (mask, others, depth_m) of parts
-    turned like it (a puppet's limbs hang from its body): their own outlines' squared support
-    residuals are pooled with its own (per support direction). camera_from_world_r: (3, 3).
-    None when the own outline is too short."""
-    lock = lock or SilhouetteConfig()
-    prep = _support(mask, others, cfg, lock)
-    if prep is None:
-        return None
-    if step_deg not in _YAW_CACHE:
-        yaws = np.deg2rad(np.arange(0.0, 90.0, step_deg))
-        c, s = np.cos(yaws), np.sin(yaws)
-        turn = np.zeros((len(yaws), 3, 3))
-        turn[:, 0, 0], turn[:, 0, 2], turn[:, 1, 1] = c, s, 1.0
-        turn[:, 2, 0], turn[:, 2, 2] = -s, c
-        _YAW_CACHE[step_deg] = turn  # about world +Y
-    rots = np.einsum("ij,njk->nik", camera_from_world_r, _YAW_CACHE[step_deg])
-    sse = np.zeros(len(rots))
-    for m, oth, z in [(mask, others, depth_m), *joined]:
-        got = prep if m is mask else _support(m, oth, cfg, lock)
-        if got is None:
-            continue
-        pts, u, support = got
-        res, _ = _support_fit(k, u, support, pts.mean(axis=0), z, rots)
-        sse += res ** 2 * len(u)
-    return box_fit_at(k, mask, rots[int(np.argmin(sse))], depth_m, cfg, lock)
-
-
-def _fit_holding(k: np.ndarray, u: np.ndarray, support: np.ndarray, centre_px: np.ndarray,
-                 depth_m: float, rot: np.ndarray, j: int, h_j: float) -> np.ndarray:
-    """:func:`_support_fit` of one rotation (3, 3) with half extent j held at h_j: (1, 5)."""
-    # the columns: centre (2) and the three extents; move extent j to the right-hand side
-    x0 = np.array([(centre_px[0] - k[0, 2]) / k[0, 0], (centre_px[1] - k[1, 2]) / k[1, 1], 1.0])
-    x0 *= depth_m
-    jac = np.array([[k[0, 0] / depth_m, 0.0, -k[0, 0] * x0[0] / depth_m**2],
-                    [0.0, k[1, 1] / depth_m, -k[1, 1] * x0[1] / depth_m**2]])
-    a = np.concatenate([u, np.abs(u @ (jac @ rot))], axis=1)  # (M, 5)
-    keep = [i for i in range(5) if i != 2 + j]
-    sol = np.linalg.lstsq(a[:, keep], support - a[:, 2 + j] * h_j, rcond=None)[0]
-    out = np.zeros((1, 5))
-    out[0, keep] = sol
-    out[0, 2 + j] = h_j
-    out[0, 2:] = np.maximum(out[0, 2:], 0.0)
-    return out
-
-
-def box_fit_at(k: np.ndarray, mask: np.ndarray, rot: np.ndarray, depth_m: float,
-               cfg: OutlineInitConfig, lock: SilhouetteConfig | None = None
-               ) -> OutlineBox | None:
-    """The box of a given orientation rot (3, 3) camera_from_part that best explains the
-    part's whole outline (contact edges included: a touching part ends about where its
-    neighbour begins, and its own edges alone leave an extent free), centred at camera depth
-    depth_m: centre and half extents from the zonotope fit (:func:`_support_fit`), held to
-    ``min_thickness`` .. ``max_aspect`` x the middle one (flat: the thinnest came out at
-    the floor; score 0: not scored). An axis that the view looks along (``view_axis_cos``)
-    images along the other two, so its extent is not seen: it gets ``thickness_ratio`` x
-    the smaller other one. None when the outline is too short."""
-    lock = lock or SilhouetteConfig()
-    pts = outline_points(mask, 4 * lock.outline_points)
-    if len(pts) < lock.min_outline:
-        return None
-    ang = np.linspace(0, 2 * np.pi, cfg.directions, endpoint=False)
-    u = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    support = (pts @ u.T).max(axis=0)
-    _, x = _support_fit(k, u, support, pts.mean(axis=0), depth_m, rot[None], cfg.extent_ridge)
-    ray = np.array([(x[0, 0] - k[0, 2]) / k[0, 0], (x[0, 1] - k[1, 2]) / k[1, 1], 1.0])
-    along = np.abs(rot.T @ ray) / np.linalg.norm(ray)
-    j = int(np.argmax(along))
-    if along[j] > cfg.view_axis_cos:  # its extent images along the others': the thickness prior
-        for _ in range(2):
-            others = [i for i in range(3) if i != j]
-            h_j = cfg.thickness_ratio * float(np.min(np.maximum(x[0, 2:][others], 1e-3)))
-            x = _fit_holding(k, u, support, pts.mean(axis=0), depth_m, rot, j, h_j)
-    half = np.maximum(x[0, 2:], 1e-3)
-    mid_h = max(float(np.sort(half)[1]), 1e-3)
-    flat = bool(np.min(half) < 1.05 * cfg.min_thickness * mid_h)
-    half = np.clip(half, cfg.min_thickness * mid_h, cfg.max_aspect * mid_h)
-    pose = np.eye(4)
-    pose[:3, :3] = rot
-    pose[:3, 3] = np.array([(x[0, 0] - k[0, 2]) / k[0, 0], (x[0, 1] - k[1, 2]) / k[1, 1],
-                            1.0]) * depth_m
-    return OutlineBox(pose, half, 0.0, flat)

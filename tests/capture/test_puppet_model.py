@@ -7,12 +7,9 @@ import cv2
 import numpy as np
 
 from capture.fitting import FitConfig, PartFitter
-from capture.silhouette import (
-    OutlineInitConfig,
-    box_fit_at,
-    upright_outline_box,
-)
+from capture.silhouette import OutlineInitConfig
 from capture.types import CameraIntrinsics
+from capture.upright import box_fit_at, upright_outline_box
 from models.geometry import (
     axis_angle_to_matrix,
     box_symmetries,
@@ -133,3 +130,77 @@ def test_limb_swings_to_its_mask_without_twist() -> None:
     round_mask = np.zeros((480, 640), np.uint8)
     cv2.circle(round_mask, tuple(np.round(px).astype(int)), 20, 1, -1)
     assert fit._swing(rot, 1, centre, round_mask > 0, INTR.matrix) is None  # no direction
+
+
+def test_standing_part_keeps_its_height_along_its_ray() -> None:
+    """A standing root (a torso with a child) measured 12 cm too far along its viewing ray
+    (its height above the ground 6 cm off): held, it slides back along the ray, half of the
+    way to the height band around its prompt height (its image stays where it is); within
+    the band, or a limb, nothing moves."""
+    from capture.boxes import BoxConfig, Measurement, PartBox
+    from capture.tracking import LKTracker
+
+    fit = _fitter()
+    for _ in range(2):
+        fit.add_part()
+    half = np.array([0.045, 0.05, 0.03])
+    cam = fit.world_from_camera[:3, 3]
+    centre = cam + fit.world_from_camera[:3, :3] @ np.array([0.0, 0.05, 1.0])
+    root = PartBox(make_transform(np.eye(3), centre), -half, half, BoxConfig())
+    limb_half = np.array([0.015, 0.045, 0.015])
+    limb = PartBox(make_transform(np.eye(3), centre + [0.07, 0.0, 0.0]), -limb_half, limb_half,
+                   BoxConfig())
+    fit.parts = [root, limb]
+    fit.parent = [-1, 0]
+    assert fit._stands(0) and not fit._stands(1)  # the limb (elongated) does not stand
+    fit._height = {0: float(centre[1])}
+    ray = (centre - cam) / np.linalg.norm(centre - cam)
+    far = make_transform(np.eye(3), centre + 0.12 * ray)
+    meas = [Measurement(far, 0.5, None, 20), Measurement(limb.world_from_part, 0.5, None, 20)]
+    fit._hold_height(LKTracker(), meas)
+    moved = meas[0].pose[:3, 3]
+    off = np.cross(moved - cam, ray)
+    assert np.linalg.norm(off) < 1e-9  # still on the same ray: the same pixel
+    slack = fit.cfg.height_slack_m
+    want = (centre[1] + 0.12 * ray[1] - (centre[1] + np.sign(ray[1]) * slack))
+    assert abs((far[1, 3] - moved[1]) - fit.cfg.hold_height * want) < 1e-9
+    assert np.array_equal(meas[1].pose, limb.world_from_part)  # the limb is left alone
+    near = make_transform(np.eye(3), centre + 0.5 * slack * np.array([0.0, 1.0, 0.0]))
+    meas = [Measurement(near, 0.5, None, 20), None]
+    fit._hold_height(LKTracker(), meas)
+    assert np.array_equal(meas[0].pose, near)  # within the band
+
+
+def test_limb_is_held_near_its_joint_along_its_ray() -> None:
+    """A limb whose fit put it 15 cm too far along its viewing ray from where its parent's
+    frame holds it: it slides back along the ray (its pixel stays), half of the way to within
+    joint_slack_m of that point; a limb within the slack stays."""
+    from capture.boxes import BoxConfig, Measurement, PartBox
+    from capture.tracking import LKTracker
+
+    fit = _fitter()
+    for _ in range(2):
+        fit.add_part()
+    cam = fit.world_from_camera[:3, 3]
+    centre = cam + fit.world_from_camera[:3, :3] @ np.array([0.0, 0.05, 1.0])
+    half = np.array([0.045, 0.05, 0.03])
+    limb_half = np.array([0.015, 0.045, 0.015])
+    root = PartBox(make_transform(np.eye(3), centre), -half, half, BoxConfig())
+    joint = centre + np.array([0.07, -0.02, 0.0])
+    limb = PartBox(make_transform(np.eye(3), joint), -limb_half, limb_half, BoxConfig())
+    fit.parts = [root, limb]
+    fit.parent = [-1, 0]
+    fit._joint = {1: joint - centre}  # root frame = world turned by identity
+    ray = (joint - cam) / np.linalg.norm(joint - cam)
+    far = make_transform(np.eye(3), joint + 0.15 * ray)
+    meas = [Measurement(root.world_from_part, 0.5, None, 20), Measurement(far, 0.5, None, 20)]
+    fit._hold_joints(LKTracker(), meas)
+    moved = meas[1].pose[:3, 3]
+    assert np.linalg.norm(np.cross(moved - cam, ray)) < 1e-9  # the same pixel
+    slack = fit.cfg.joint_slack_m
+    expect = fit.cfg.hold_joint * (0.15 - slack)
+    assert abs(np.linalg.norm(far[:3, 3] - moved) - expect) < 1e-9
+    close = make_transform(np.eye(3), joint + 0.5 * slack * ray)
+    meas = [Measurement(root.world_from_part, 0.5, None, 20), Measurement(close, 0.5, None, 20)]
+    fit._hold_joints(LKTracker(), meas)
+    assert np.array_equal(meas[1].pose, close)
