@@ -190,7 +190,8 @@ def _run_without_torch(args: argparse.Namespace, win, corners: np.ndarray,  # no
     folder = WEIGHTS_DIR / "generator"
     print("bench generator: torch is not installed (pip install -e '.[train]' for the teacher "
           "and torch rows): timing the runtime generator on onnxruntime only", flush=True)
-    sampler, steps, guidance, _ = runtime_settings(folder)
+    cfg = runtime_settings(folder)
+    sampler, steps, guidance = cfg.sampler, cfg.steps, cfg.guidance
     fn = OnnxDenoiser(folder / "generator.onnx", threads=args.threads)
     norm = Normalizer.load(folder / "normalizer.npz")
     hist, mask, text, keep, c1, v1 = _inputs(args.window, rng)

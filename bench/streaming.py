@@ -54,6 +54,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "runtime's)")
     p.add_argument("--smooth", type=float, nargs="+", default=None,
                    help="causal smoothing weights to measure (default: the runtime's)")
+    p.add_argument("--library", nargs="+", choices=["off", "play", "start"], default=None,
+                   help="motion library modes to measure (models.motion_library; default: "
+                        "the runtime's)")
+    p.add_argument("--library-t", type=int, nargs="+", default=None, metavar="STEP",
+                   help="with --library start: the steps to measure (default: the runtime's)")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime CPU threads")
     p.add_argument("--no-sides", action="store_true",
                    help="do not name the puppet's left and right boxes (the runtime knows them "
@@ -142,7 +147,9 @@ def whole_window_jerk(gen, boxes: list[np.ndarray], window: int = 40) -> float: 
     text = np.zeros((len(cw), 384), np.float32)
     pos = generate(gen.den, gen.norm, cw, vw, text, gen.cfg.steps, gen.cfg.sampler,
                    gen.cfg.guidance, np.random.default_rng(0), gen.heading,
-                   sides=None if gen.sides is None else gen.sides[: cw.shape[2]])
+                   sides=None if gen.sides is None else gen.sides[: cw.shape[2]],
+                   library=gen.library, library_mode=gen.cfg.library,
+                   library_t=gen.cfg.library_t)
     return float(np.mean([jitter(p) for p in pos]))
 
 
@@ -155,7 +162,14 @@ def run(args: argparse.Namespace) -> int:
     clips = load_clips(args.data, args.clips, args.frames, args.native_heading)
     boxes = [fit_boxes(p, "puppet") for p in clips]
     valid = [np.ones(b.shape[:2], bool) for b in boxes]
+    from models.motion_library import MotionLibrary
+
     base = StreamingGenerator.load(args.model, threads=args.threads)
+    library_ts = args.library_t if args.library_t is not None else [base.cfg.library_t]
+    library_modes = args.library or [base.cfg.library]
+    library = base.library
+    if library is None and any(m != "off" for m in library_modes):
+        library = MotionLibrary.load(Path(args.model) / "library.npz")
     steps = args.steps or base.cfg.steps
     histories = args.histories or [base.cfg.history]
     hops = args.hops or [base.cfg.hop]
@@ -164,19 +178,25 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     print(f"{len(clips)} val clips x {args.frames} frames, {base.cfg.sampler} {steps} steps, "
           f"guidance {'off' if args.no_guidance else 'on'}")
-    ref = None
-    for history, hop, smooth, context in itertools.product(histories, hops, smooths, contexts):
+    refs: dict[tuple[str, int], float] = {}
+    for history, hop, smooth, context, library_mode, library_t in itertools.product(
+            histories, hops, smooths, contexts, library_modes, library_ts):
         if history and context:
             continue  # context is for history 0 (history is a prefix of the window)
+        if library_mode != "start" and library_t != library_ts[0]:
+            continue  # the step only matters when starting from the library
         if True:
             cfg = {"history": history, "hop": hop, "steps": steps,
-                   "guidance": not args.no_guidance, "smooth": smooth, "context": context}
+                   "guidance": not args.no_guidance, "smooth": smooth, "context": context,
+                   "library": library_mode, "library_t": library_t}
             gen = StreamingGenerator(base.den, base.norm, dataclasses.replace(base.cfg, **cfg),
-                                     heading=base.heading)
+                                     heading=base.heading, library=library)
             if not args.no_sides:  # the puppet's arms and legs named left and right
                 gen.set_sides(grouping_sides("puppet"))
-            if ref is None:
-                ref = whole_window_jerk(gen, boxes)
+            key = (library_mode, library_t)
+            if key not in refs:
+                refs[key] = whole_window_jerk(gen, boxes)
+            ref = refs[key]
             lat, seams, withins, cov, err, jit, jit_gt = [], [], [], [], [], [], []
             r_start, r_end = [], []
             for p_gt, c, v in zip(clips, boxes, valid, strict=True):
@@ -206,7 +226,9 @@ def run(args: argparse.Namespace) -> int:
                    "root_drift_m": float(np.mean(r_end) - np.mean(r_start))}
             rows.append(row)
             w = row["within_jerk"]
-            print(f"history {history:3d} context {context:2d} hop {hop:2d} smooth {smooth:.2f}: "
+            lib = library_mode + (f" {library_t}" if library_mode == "start" else "")
+            print(f"history {history:3d} context {context:2d} hop {hop:2d} smooth {smooth:.2f} "
+                  f"library {lib}: "
                   "latency p50 "
                   f"{row['latency_ms']['p50']:6.1f}"
                   f" p95 {row['latency_ms']['p95']:6.1f} ms | jerk seam {row['seam_jerk']:7.0f}"

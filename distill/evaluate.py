@@ -37,10 +37,11 @@ from pathlib import Path
 
 import numpy as np
 
-from models.diffusion import sample_consistency, sample_ddim
+from models.diffusion import sample_consistency, sample_ddim, sample_from
 from models.guidance import GuidanceConfig, guide_motion
 from models.inference import slot_sides, takes_sides
 from models.metrics import motion_metrics
+from models.motion_library import MotionLibrary
 from models.motion_repr import (
     MOTION_DIM,
     Normalizer,
@@ -92,6 +93,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --steps/--sampler: pass the generated windows through the "
                         "runtime's foot lock (models.footlock); runtime mode follows the "
                         "model's generator.json")
+    p.add_argument("--library", choices=["off", "play", "start"], default=None,
+                   help="motion library (models.motion_library; the library.npz beside the "
+                        "model): play its nearest window, start the denoiser from it, or off "
+                        "(default: the runtime's; off with --steps/--sampler)")
+    p.add_argument("--library-t", type=int, default=None, metavar="STEP",
+                   help="with --library start: the step the library window is noised to "
+                        "(default: the runtime's library_t)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--json", default=None, help="write the rows here")
     p.add_argument("--render", default=None, metavar="PREFIX",
@@ -201,22 +209,31 @@ def onnx_denoiser(path: Path) -> Denoiser:
 def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.ndarray,
              text: np.ndarray, steps: int, sampler: str, guidance: bool,
              rng: np.random.Generator, heading: bool = False,
-             foot_lock: bool = False, sides: np.ndarray | None = None) -> np.ndarray:
+             foot_lock: bool = False, sides: np.ndarray | None = None,
+             library: MotionLibrary | None = None, library_mode: str = "off",
+             library_t: int = 250) -> np.ndarray:
     """Sample windows from noise. corners (N, T, K, 8, 3), valid (N, T, K), text (N, 384) ->
     positions (N, T, 22, 3), in the frame of the corners. Each window is sampled in its boxes'
     window frame (:class:`models.motion_repr.WindowFrame`, turned to the boxes' heading for
     ``heading`` models), as the runtime does; with ``sides`` (K,) naming a left or right box,
     heading models sample both facings and keep the one the sides agree with
-    (:mod:`models.sides`), as the runtime does with named parts."""
+    (:mod:`models.sides`), as the runtime does with named parts. With a ``library`` and
+    ``library_mode`` play or start, a window the library has a match for takes its motion
+    (play) or starts from it (start: one denoiser call from it noised to step ``library_t``),
+    in the match's facing, as the runtime does (:mod:`models.motion_library`)."""
     from models.sides import has_sides, pick_facing
 
     n, t = corners.shape[:2]
     frames = [WindowFrame.from_boxes(corners[i], valid[i], heading) for i in range(n)]
+    starts = [library.start(wf.corners_to_window(c, v), v) if library is not None
+              and library_mode != "off" else None
+              for wf, c, v in zip(frames, corners, valid, strict=True)]
     two = heading and has_sides(sides, valid)
     if two:  # both facings in one batch: the frames, then the same frames turned by pi
         frames += [wf.flipped() for wf in frames]
         corners, valid, text = (np.concatenate([a, a]) for a in (corners, valid, text))
     m = len(frames)
+    corners_w = corners
     corners = np.stack([wf.corners_to_window(c, v)
                         for wf, c, v in zip(frames, corners, valid, strict=True)])
     hist = np.zeros((m, t, MOTION_DIM), np.float32)
@@ -246,6 +263,25 @@ def generate(den: Denoiser, norm: Normalizer, corners: np.ndarray, valid: np.nda
 
     loop = sample_consistency if sampler == "consistency" else sample_ddim
     z = loop(denoise, (m, t, MOTION_DIM), steps, rng, guide if guidance else None)
+    lib = [i for i, st in enumerate(starts) if st is not None]
+    if lib:  # these windows start from their library match, in its facing: the same window
+        # frame for both halves of a two-facing batch, so either pick keeps it
+        x = np.zeros((m, t, MOTION_DIM), np.float32)
+        for i in lib:
+            x[i] = norm.normalize(starts[i])
+            if two:
+                frames[i + n] = frames[i]
+                x[i + n] = x[i]
+        corners = np.stack([wf.corners_to_window(c, v) if j % n in lib else corners[j]
+                            for j, (wf, c, v) in enumerate(zip(frames, corners_w, valid,
+                                                               strict=True))])
+        if library_mode == "play":
+            zl = guide(x, 0) if guidance else x
+        else:
+            zl = sample_from(denoise, x, library_t, rng.standard_normal(x.shape).astype(
+                np.float32), guide if guidance else None)
+        rows = [j for j in range(m) if j % n in lib]
+        z[rows] = zl[rows]
     root, rot, planted = features_to_motion(norm.denormalize(z))
     pos = CANONICAL.fk(rot, root)[0]  # (M, T, 22, 3) window frames
     pick = np.arange(n)
@@ -277,13 +313,16 @@ def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, bo
              steps: int, sampler: str, seed: int, method: str = "teacher",
              guidance: tuple[bool, ...] = (False, True), retrieval=None,  # noqa: ANN001
              heading: bool = False, foot_lock: bool = False,
-             use_sides: bool = True) -> tuple[list[dict], dict]:
+             use_sides: bool = True, library: MotionLibrary | None = None,
+             library_mode: str = "off", library_t: int = 250) -> tuple[list[dict], dict]:
     """Rows of figures (one per method, box count, guidance) and the generated positions.
     ``retrieval``: a :class:`distill.retrieval.RetrievalBaseline` for the retrieval rows;
     ``heading``: the model works in the heading-turned window frame; ``foot_lock``: the
     generated windows go through :class:`models.footlock.FootLock` (as the runtime's do);
     ``use_sides``: the generator knows which boxes are left and right parts, as the runtime
-    does from the part names a user clicks (:func:`grouping_sides`)."""
+    does from the part names a user clicks (:func:`grouping_sides`); ``library``,
+    ``library_mode``, ``library_t``: windows take or start from their nearest library window
+    (:func:`generate`)."""
     from distill.proxy_boxes import fit_boxes, grouping_sides
 
     rows, generated = [], {}
@@ -302,7 +341,8 @@ def evaluate(den: Denoiser | None, norm: Normalizer | None, win: EvalWindows, bo
                 t0 = time.perf_counter()
                 pos = generate(den, norm, corners, valid, win.text, steps, sampler, g,
                                np.random.default_rng(seed), heading, foot_lock,
-                               grouping_sides(BOX_SETS[k]) if use_sides else None)
+                               grouping_sides(BOX_SETS[k]) if use_sides else None,
+                               library, library_mode, library_t)
                 runs.append((method, g, pos, time.perf_counter() - t0))
         for name, g, pos, secs in runs:
             per = [motion_metrics(pos[i], win.positions[i], corners[i], valid[i])
@@ -344,14 +384,28 @@ def resolve_model(model: str | None, backend: str) -> tuple[Denoiser, Normalizer
     return onnx_denoiser(d / "generator.onnx"), Normalizer.load(d / "normalizer.npz"), "onnx", d
 
 
-def runtime_settings(model_dir: Path) -> tuple[str, int, bool, bool]:
-    """(sampler, steps, guidance, foot_lock) the live runtime uses with this model folder: its
-    ``generator.json`` streaming block over :class:`models.inference.StreamingConfig`'s
-    defaults (what ``StreamingGenerator.load`` does)."""
+def runtime_settings(model_dir: Path):  # noqa: ANN201 - models.inference.StreamingConfig
+    """The settings the live runtime uses with this model folder (sampler, steps, guidance,
+    foot lock, library mode and step): its ``generator.json`` streaming block over
+    :class:`models.inference.StreamingConfig`'s defaults (what ``StreamingGenerator.load``
+    does)."""
     from models.inference import streaming_config
 
-    cfg = streaming_config(model_dir)
-    return cfg.sampler, cfg.steps, cfg.guidance, cfg.foot_lock
+    return streaming_config(model_dir)
+
+
+def eval_library(model_dir: Path, data: str | Path, holdout: str | None,
+                 library_mode: str) -> MotionLibrary | None:
+    """The motion library the generator rows use: none when ``library_mode`` is off; the model
+    folder's ``library.npz`` (what the runtime loads); with ``holdout``, one built from the
+    train split without that source (:func:`distill.library_build.build_library`)."""
+    if library_mode == "off":
+        return None
+    if holdout:
+        from distill.library_build import build_library
+
+        return build_library(data, exclude=[holdout])
+    return MotionLibrary.load(Path(model_dir) / "library.npz")
 
 
 def retrieval_database(data: str | Path, window: int, holdout: str | None):  # noqa: ANN201
@@ -370,22 +424,30 @@ def run(args: argparse.Namespace) -> int:
                        args.holdout, args.native_heading)
     den, norm, backend, model_dir = resolve_model(args.model, args.backend)
     runtime = args.steps is None and args.sampler is None
+    cfg = runtime_settings(model_dir)
+    library_mode, library_t = cfg.library, cfg.library_t
     if runtime:
-        sampler, steps, g, foot_lock = runtime_settings(model_dir)
-        method, guidance = "generator", (g,)
+        sampler, steps, foot_lock = cfg.sampler, cfg.steps, cfg.foot_lock
+        method, guidance = "generator", (cfg.guidance,)
     else:
         sampler, steps = args.sampler or "ddim", args.steps or 50
-        method, guidance, foot_lock = "teacher", (False, True), args.foot_lock
+        method, guidance, foot_lock, library_mode = "teacher", (False, True), args.foot_lock, \
+            "off"
+    library_mode = args.library or library_mode
+    library_t = args.library_t if args.library_t is not None else library_t
+    library = eval_library(model_dir, args.data, args.holdout, library_mode)
     retr = None if args.no_retrieval else retrieval_database(args.data, args.window,
                                                              args.holdout)
     where = f"clips of {args.holdout}" if args.holdout else "val windows"
     print(f"eval: {len(win.names)} {where} of {args.window} frames, backend {backend}, "
-          f"{sampler} {steps} steps{' (the runtime settings)' if runtime else ''}")
+          f"{sampler} {steps} steps{' (the runtime settings)' if runtime else ''}"
+          f"{f', motion library {library_mode}' if library else ''}"
+          f"{f' at step {library_t}' if library and library_mode == 'start' else ''}")
     from models.inference import model_heading
 
     rows, generated = evaluate(den, norm, win, args.boxes, steps, sampler, args.seed, method,
                                guidance, retr, model_heading(model_dir), foot_lock,
-                               not args.no_sides)
+                               not args.no_sides, library, library_mode, library_t)
     print_table(rows)
     print(f"eval took {time.time() - t0:.0f} s")
     if args.json:

@@ -99,16 +99,32 @@ def main(argv: list[str] | None = None) -> int:
                    help="runtime: no box-joint guidance of the new frames")
     p.add_argument("--foot-lock", action="store_true",
                    help="runtime: pin planted feet (models.footlock)")
+    p.add_argument("--library", default=None, metavar="NPZ",
+                   help="motion library to ship beside the graph as library.npz (write it "
+                        "with python -m distill.library_build); an existing one in --out stays")
+    p.add_argument("--library-mode", choices=["off", "play", "start"], default=None,
+                   help="runtime: play a window's nearest library window, start the denoiser "
+                        "from it, or off (default: play when a library is shipped, else off)")
+    p.add_argument("--library-t", type=int, default=250, metavar="STEP",
+                   help="runtime, --library-mode start: the step the library window is "
+                        "noised to before the one denoiser call")
     p.add_argument("--note", default="", help="a line on how the settings were chosen")
     a = p.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
+    if a.library:
+        shutil.copy(a.library, out / "library.npz")
+    has_library = (out / "library.npz").exists()
+    mode = a.library_mode or ("play" if has_library else "off")
+    if mode != "off" and not has_library:
+        p.error(f"--library-mode {mode} needs a motion library: pass --library NPZ")
     model = load_teacher(a.model)
     export_model(model, out / "generator.onnx")
     shutil.copy(Path(a.model) / "normalizer.npz", out / "normalizer.npz")
     streaming = {"steps": a.steps, "sampler": a.sampler, "history": a.history,
                  "context": 0 if a.history else a.context, "hop": 1, "smooth": a.smooth,
-                 "guidance": not a.no_guidance, "foot_lock": a.foot_lock}
+                 "guidance": not a.no_guidance, "foot_lock": a.foot_lock,
+                 "library": mode, "library_t": a.library_t}
     trained = json.loads((Path(a.model) / "teacher.json").read_text()).get("trained")
     meta = {**model.config_dict(), "streaming": streaming, "source": str(a.model),
             **({"trained": trained} if trained else {}),

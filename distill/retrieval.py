@@ -20,25 +20,24 @@ Shapes: positions (T, 22, 3) metres; corners (T, K, 8, 3); valid (T, K).
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
 
 from distill.proxy_boxes import BY_COUNT, fit_boxes
 from models.geometry import axis_angle_to_matrix
+from models.motion_library import assignment_cost, box_samples
 from models.motion_repr import box_anchor_xz
 
+__all__ = ["Match", "RetrievalBaseline", "assignment_cost", "box_descriptors", "set_descriptor"]
 _TRIU = np.triu_indices(3)
 
 
 def _moments(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Box centres (..., K, 3) and corner second moments about them (..., K, 6) of corners
-    (..., K, 8, 3): both independent of the corner order and of each axis' sign."""
-    c = corners.mean(axis=-2)
-    d = corners - c[..., None, :]
-    m = np.einsum("...ci,...cj->...ij", d, d) / 8.0  # (..., K, 3, 3)
-    return c, m[..., _TRIU[0], _TRIU[1]]
+    (..., K, 8, 3) (:func:`models.motion_library.box_samples`)."""
+    s = box_samples(corners)
+    return s[..., :3], s[..., 3:]
 
 
 def set_descriptor(corners: np.ndarray, frames: np.ndarray, w_moment: float = 4.0
@@ -65,24 +64,22 @@ def box_descriptors(corners: np.ndarray, frames: np.ndarray, w_moment: float = 4
     return d.reshape(*d.shape[:-2], -1)
 
 
-def assignment_cost(cost: np.ndarray) -> np.ndarray:
-    """Cheapest one-to-one matching of query boxes to entry boxes. cost (N, K, K) -> (N,).
-    Exact over all K! permutations for K <= 6, greedy (row by row) beyond."""
-    n, k, _ = cost.shape
-    if k <= 6:
-        best = np.full(n, np.inf)
-        rows = np.arange(k)
-        for perm in itertools.permutations(range(k)):
-            best = np.minimum(best, cost[:, rows, list(perm)].sum(axis=1))
-        return best
-    total = np.zeros(n)
-    taken = np.zeros((n, k), bool)
-    for i in range(k):
-        c = np.where(taken, np.inf, cost[:, i])
-        j = c.argmin(axis=1)
-        total += c[np.arange(n), j]
-        taken[np.arange(n), j] = True
-    return total
+@dataclass(frozen=True)
+class Match:
+    """A retrieved window: training clip ``clip`` (index into the database's clips) from frame
+    ``start``, turned by ``yaw`` (radians about +Y) about its own boxes' anchor ``anchor`` (3,)
+    and moved to the query's anchor ``shift`` (3,), world metres."""
+
+    clip: int
+    start: int
+    yaw: float
+    anchor: np.ndarray
+    shift: np.ndarray
+
+    def place(self, points: np.ndarray) -> np.ndarray:
+        """The entry's world points (..., 3) in the query's frame (float64)."""
+        r = axis_angle_to_matrix(np.array([0.0, self.yaw, 0.0]))
+        return (np.asarray(points, np.float64) - self.anchor) @ r.T + self.shift
 
 
 @dataclass
@@ -142,9 +139,9 @@ class RetrievalBaseline:
                         np.concatenate(fine).astype(np.float32), np.concatenate(win),
                         np.concatenate(yaw), np.concatenate(anchor))
 
-    def query(self, corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
-        """Retrieved motion for one window. corners (T, K, 8, 3), valid (T, K) (a box invalid
-        in any frame is left out of the match) -> positions (T, 22, 3) in the query's frame."""
+    def match(self, corners: np.ndarray, valid: np.ndarray) -> Match:
+        """The nearest database window of one query window. corners (T, K, 8, 3), valid
+        (T, K) (a box invalid in any frame is left out of the match)."""
         t = corners.shape[0]
         if t != self.window:
             raise ValueError(f"retrieval: window of {t} frames, database has {self.window}")
@@ -165,10 +162,13 @@ class RetrievalBaseline:
         qf = box_descriptors(c, self.frames)  # (K, F*9)
         cost = ((qf[None, :, None] - db.fine[cand][:, None]) ** 2).sum(-1)  # (n, K, K)
         best = cand[int(np.argmin(assignment_cost(cost)))]
-        wi, ang = int(db.window[best]), float(db.yaw[best])
-        ci, s = self.starts[wi]
-        pos = self.clips[ci][s:s + self.window].astype(np.float64)  # (T, 22, 3) world
+        ci, s = self.starts[int(db.window[best])]
         ea = db.anchor[best]
-        r = axis_angle_to_matrix(np.array([0.0, ang, 0.0]))
-        # into the entry's window frame (its boxes' anchor), its yaw, then the query's place
-        return (pos - np.array([ea[0], 0.0, ea[1]])) @ r.T + shift
+        return Match(ci, s, float(db.yaw[best]), np.array([ea[0], 0.0, ea[1]]), shift)
+
+    def query(self, corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Retrieved motion for one window. corners (T, K, 8, 3), valid (T, K) -> positions
+        (T, 22, 3) in the query's frame."""
+        m = self.match(corners, valid)
+        pos = self.clips[m.clip][m.start:m.start + self.window]  # (T, 22, 3) world
+        return m.place(pos)

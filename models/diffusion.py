@@ -89,3 +89,17 @@ def sample_consistency(denoise: Denoise, shape: tuple[int, ...], steps: int,
         if i + 1 < len(ts):
             x = q_sample(x0, np.full(shape[0], ts[i + 1]), noises[i + 1])
     return x0.astype(np.float32)
+
+
+def sample_from(denoise: Denoise, x_start: np.ndarray, t_start: int, noise: np.ndarray,
+                guide: Guide | None = None) -> np.ndarray:
+    """One denoiser call from a known motion noised to step ``t_start`` (SDEdit): the
+    runtime's start from the nearest library window (:mod:`models.motion_library`).
+    x_start, noise (B, T, D) -> x0 (B, T, D)."""
+    if not 0 <= t_start < NUM_STEPS:
+        raise ValueError(f"start step must be in 0..{NUM_STEPS - 1}, got {t_start}")
+    tt = np.full(len(x_start), t_start, dtype=np.int64)
+    x0 = denoise(q_sample(x_start, tt, noise), tt)
+    if guide is not None:
+        x0 = guide(x0, t_start)
+    return x0.astype(np.float32)

@@ -27,10 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from models.diffusion import sample_consistency, sample_ddim
+from models.diffusion import sample_consistency, sample_ddim, sample_from
 from models.footlock import FootLock
 from models.geometry import matrix_to_quat
 from models.guidance import GuidanceConfig, guide_motion
+from models.motion_library import LibraryFileError, LibraryPlayer, MotionLibrary
 from models.motion_repr import (
     CONTACT,
     MOTION_DIM,
@@ -218,12 +219,26 @@ class StreamingConfig:
     # window, the length its teacher was trained on (bench streaming: MPJPE 12.7 cm against
     # 26.9 cm for history 8 + 1 new frame, for 13 ms more per frame)
     foot_lock: bool = False  # pin planted feet (models.footlock), after the smoothing
+    library: str = "off"  # a full window without history and a box count the model folder's
+    # library.npz serves (models.motion_library): "play" takes the library's motion (matched
+    # and played on, LibraryPlayer) as the window's motion, then guidance; "start" noises it
+    # to step library_t for one denoiser call; "off" samples from noise. Session 6, dancingbox
+    # eval at 6 boxes: 9.5 cm from noise, 4.5 cm start at 250, 3.4 cm play (this denoiser
+    # predicts x0 with no skip path: even at step 30 it loses 1.2 cm, 3 cm on a window's
+    # last frame)
+    library_t: int = 250  # the "start" mode's diffusion step
     smooth: float = 0.0  # causal alpha-beta blend of each new frame's features with the
     # constant-velocity prediction from the last two published frames: 0 = off, else the weight
     # of the prediction (0.5: poles at |z| = 0.71, no lag on constant-velocity motion)
 
 
 _STREAMING = tuple(StreamingConfig.__dataclass_fields__)
+LIBRARY_MODES = ("off", "play", "start")
+#: After the stream switches between the library's motion and the denoiser's (a box count the
+#: library does not serve, the first full window), this many frames are smoothed with at least
+#: SWITCH_SMOOTH, so the switch eases in instead of jumping (bench demo-motion)
+SWITCH_FRAMES, SWITCH_SMOOTH = 5, 0.9
+GUIDE_AFTER = 5  # frames a box must have been valid for before guidance uses it
 
 
 def load_normalizer(path: Path) -> Normalizer:
@@ -276,8 +291,22 @@ class StreamingGenerator:
 
     def __init__(self, denoiser: OnnxDenoiser, normalizer: Normalizer,
                  cfg: StreamingConfig | None = None, text_embedding: np.ndarray | None = None,
-                 scale: float | None = None, heading: bool = False) -> None:
+                 scale: float | None = None, heading: bool = False,
+                 library: MotionLibrary | None = None) -> None:
         cfg = cfg or StreamingConfig()
+        if cfg.library not in LIBRARY_MODES:
+            raise ValueError(f"streaming: library {cfg.library!r}, expected one of "
+                             f"{LIBRARY_MODES}")
+        if cfg.library != "off" and library is None:
+            raise ValueError(f"streaming: library {cfg.library!r} needs a motion library")
+        self.library = library if cfg.library != "off" else None
+        self.player = None
+        if self.library is not None:
+            self.library.prepare()
+            self.player = LibraryPlayer(self.library)
+        self.library_windows = 0  # windows that started from a library window
+        self._from_library: bool | None = None  # what the last window came from
+        self._settle = 0  # frames left to smooth harder after a switch
         self.heading = heading  # the model's window frame is turned to the boxes' heading
         self.foot_lock = FootLock()
         self.sides: np.ndarray | None = None  # (K,) models.sides of the box slots
@@ -308,6 +337,13 @@ class StreamingGenerator:
         d = Path(model_dir)
         cfg = streaming_config(d, kw.pop("cfg", {}))
         kw.setdefault("heading", model_heading(d))
+        if cfg.library != "off" and "library" not in kw:
+            try:
+                kw["library"] = MotionLibrary.load(d / "library.npz")
+            except LibraryFileError as e:
+                raise ModelFileError(f"{e} ({d / 'generator.json'} sets library "
+                                     f"{cfg.library!r}; set it to \"off\" to sample from "
+                                     f"noise)") from None
         return StreamingGenerator(OnnxDenoiser(d / "generator.onnx", threads=threads),
                                   load_normalizer(d / "normalizer.npz"), cfg, **kw)
 
@@ -326,6 +362,9 @@ class StreamingGenerator:
 
     def reset(self) -> None:
         self.foot_lock.reset()
+        self._from_library, self._settle = None, 0
+        if self.player is not None:
+            self.player.reset()
         self.published.clear()
         self.boxes.clear()
         self.noise.clear()
@@ -385,8 +424,10 @@ class StreamingGenerator:
         smoothed). Contacts are left as generated."""
         prev = list(self.published)[-2:]
         out = new.astype(np.float64).copy()
-        b = self.cfg.smooth
         for i in range(len(out)):
+            b = self.cfg.smooth
+            if self._settle > 0:  # just switched between the library and the denoiser
+                b, self._settle = max(b, SWITCH_SMOOTH), self._settle - 1
             if len(prev) >= 2:
                 pred = 2.0 * prev[-1] - prev[-2]
                 out[i, :CONTACT.start] = (b * pred[:CONTACT.start]
@@ -410,9 +451,12 @@ class StreamingGenerator:
         # training, never at the generated root: a root that followed its own past would drift
         wf = WindowFrame.from_boxes(corners, valid, self.heading,
                                     hist[-1, [0, 2]] if h else None)
-        # both facings (one batch of two) when named left/right parts can tell them apart and
-        # no history fixes the facing already (models.sides)
-        frames = [wf, wf.flipped()] if (self.heading and not h and has_sides(
+        # a full window without history may start from the nearest library window, which
+        # fixes the facing too; else both facings (one batch of two) when named left/right
+        # parts can tell them apart and no history fixes the facing already (models.sides)
+        start = self.player.start(corners, valid, wf) if (
+            self.player is not None and not h) else None
+        frames = [wf, wf.flipped()] if (start is None and self.heading and not h and has_sides(
             self.sides, valid)) else [wf]
         b = len(frames)
         history = np.zeros((b, t, MOTION_DIM), np.float32)
@@ -433,7 +477,15 @@ class StreamingGenerator:
 
         noises = np.stack(list(self.noise)[-t:], axis=1)[:, None]  # (steps, 1, T, D)
         noises = np.repeat(noises, b, axis=1)  # the same noise for both facings
-        if self.cfg.sampler == "consistency":
+        if self.player is not None and (start is not None) != self._from_library:
+            if self._from_library is not None:
+                self._settle = SWITCH_FRAMES
+            self._from_library = start is not None
+        if start is not None:
+            self.library_windows += 1
+            z = self.norm.normalize(start)[None] if self.cfg.library == "play" else sample_from(
+                denoise, self.norm.normalize(start)[None], self.cfg.library_t, noises[0])
+        elif self.cfg.sampler == "consistency":
             z = sample_consistency(denoise, (b, t, MOTION_DIM), self.cfg.steps, self.rng,
                                    noises=noises)
         else:
@@ -448,9 +500,13 @@ class StreamingGenerator:
         if not np.isfinite(feats).all():  # before guidance: its SVDs do not take NaN
             return self._drop_window()
         root, rot, contacts = features_to_motion(feats)
-        if self.cfg.guidance and v[0, n0:].any():  # FK is per frame: guide the new ones only
+        # a box guides once it has been valid for GUIDE_AFTER frames: one that flickers in and
+        # out (a part the tracker keeps losing) would pull the joints to it and let go
+        held = v[0, max(0, t - GUIDE_AFTER):].all(axis=0)  # (K,)
+        g_valid = v[0, n0:] & held[None]
+        if self.cfg.guidance and g_valid.any():  # FK is per frame: guide the new ones only
             root[n0:], rot[n0:] = guide_motion(root[n0:], rot[n0:], c_local[0, n0:],
-                                               v[0, n0:], GuidanceConfig())
+                                               g_valid, GuidanceConfig())
         new = wf.features_to_world(motion_to_features(root[n0:], rot[n0:], contacts[n0:]))
         if self.cfg.smooth > 0:  # in the world frame, where published frames live
             new = self._smooth(new)

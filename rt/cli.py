@@ -60,6 +60,8 @@ COMMANDS: tuple[Command, ...] = (
             "bench.generator"),
     Command(("bench", "streaming"), "streaming sampler seams and latency per hop/history",
             "bench.streaming"),
+    Command(("bench", "demo-motion"), "mean joint jerk of the demo's skeleton.bvh, live and "
+            "with its boxes replayed", "bench.demo_motion"),
     Command(("bench", "vmc"), "VMC re-timing 20 fps -> 60 Hz: added lag and error per mode",
             "bench.vmc_rate"),
     Command(("bench", "soak"), "long run: p95 latency drift and RSS growth per process",

@@ -329,3 +329,24 @@ def test_a_paused_training_keeps_its_budget(tiny_dataset: Path, tmp_path: Path,
     out = tr.train()
     assert out["steps"] == 6
     assert out["minutes"] < 1.0
+
+
+def test_eval_plays_the_motion_library_beside_the_model(trained_direct: Path, tiny_dataset: Path,
+                                                        tmp_path: Path) -> None:
+    from distill.library_build import main as build
+
+    assert build(["--data", str(tiny_dataset), "--out", str(trained_direct / "library.npz"),
+                  "--window", "24"]) == 0
+    (trained_direct / "generator.json").write_text(json.dumps(
+        {"streaming": {"steps": 1, "guidance": False, "library": "play"}}))
+    rows = {}
+    for mode in ("play", "start", "off"):
+        out = tmp_path / f"{mode}.json"
+        assert main(["eval", "--data", str(tiny_dataset), "--model", str(trained_direct),
+                     "--window", "24", "--boxes", "6", "--no-retrieval", "--library", mode,
+                     "--json", str(out)]) == 0
+        rows[mode] = json.loads(out.read_text())[-1]
+    assert all(np.isfinite(r["mpjpe_m"]) for r in rows.values())
+    # an untrained denoiser from noise is far off; the library's motion is a real walk
+    assert rows["play"]["mpjpe_m"] < rows["off"]["mpjpe_m"]
+    assert rows["play"]["jitter"] < rows["off"]["jitter"]

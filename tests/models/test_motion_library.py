@@ -1,0 +1,193 @@
+"""Motion library: a window is found again anywhere, in any slot order and facing; the file's
+contract; the streaming generator starts from it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from distill.library_build import build_arrays, write_library
+from distill.proxy_boxes import fit_boxes
+from models import geometry as g
+from models.diffusion import sample_from
+from models.inference import ModelFileError, StreamingConfig, StreamingGenerator
+from models.motion_library import (
+    MOTION_ARRAYS,
+    QUAT_BITS,
+    LibraryFileError,
+    MotionLibrary,
+    box_samples,
+    dequantize_quats,
+    quantize_quats,
+    turn_samples,
+)
+from models.motion_repr import MOTION_DIM, Normalizer, WindowFrame, features_to_positions
+from models.skeleton import CANONICAL
+from tests.distill.fixtures import canonical_motion
+
+
+def _clips(n: int = 4, t: int = 100) -> list[tuple[np.ndarray, np.ndarray]]:
+    out = []
+    for s in range(n):
+        loc, root = canonical_motion(t=t, seed=s)
+        out.append((root + np.array([s * 1.0, 0.0, -s * 0.5]), loc))
+    return out
+
+
+@pytest.fixture(scope="module")
+def library_arrays() -> dict[str, np.ndarray]:
+    return build_arrays(_clips())
+
+
+def _library(arrays: dict[str, np.ndarray]) -> MotionLibrary:
+    a = dict(arrays)
+    meta = a.pop("meta")
+    return MotionLibrary(a, int(meta[0]), int(meta[1]))
+
+
+def _world_boxes(clip: int, last: int, yaw: float, shift: np.ndarray,
+                 grouping: str = "puppet") -> tuple[np.ndarray, np.ndarray]:
+    """Boxes (40, K, 8, 3) and joint positions (40, 22, 3) of a clip's 40 frames ending at
+    ``last``, turned by ``yaw`` about +Y and moved by ``shift``."""
+    root, loc = _clips()[clip]
+    pos = CANONICAL.fk(loc, root)[0]
+    r = g.axis_angle_to_matrix(np.array([0.0, yaw, 0.0]))
+    sl = slice(last - 39, last + 1)
+    boxes = fit_boxes(pos, grouping)[sl].astype(np.float64) @ r.T + shift
+    return boxes, pos[sl] @ r.T + shift
+
+
+@pytest.mark.parametrize(("yaw", "perm"), [(0.0, [0, 1, 2, 3, 4, 5]),
+                                           (2.5, [5, 3, 1, 0, 2, 4]),
+                                           (-1.2, [2, 0, 1, 5, 4, 3])])
+def test_a_library_window_is_found_again_anywhere_in_any_slot_order(
+        library_arrays: dict[str, np.ndarray], yaw: float, perm: list[int]) -> None:
+    lib = _library(library_arrays)
+    boxes, gt = _world_boxes(2, 60, yaw, np.array([3.0, 0.0, -2.0]))
+    boxes = boxes[:, perm]
+    valid = np.ones(boxes.shape[:2], bool)
+    wf = WindowFrame.from_boxes(boxes, valid, heading=True)
+    feats = lib.start(wf.corners_to_window(boxes, valid), valid)
+    assert feats is not None and feats.shape == (40, MOTION_DIM)
+    pos = wf.points_to_world(features_to_positions(feats))
+    assert np.abs(pos - gt).max() < 0.02  # int8 quaternions, millimetre roots
+
+
+def test_windows_it_cannot_serve_fall_back(library_arrays: dict[str, np.ndarray]) -> None:
+    lib = _library(library_arrays)
+    assert lib.box_counts == (1, 2, 4, 6)
+    boxes, _ = _world_boxes(1, 60, 0.0, np.zeros(3))
+    valid = np.ones(boxes.shape[:2], bool)
+    assert lib.start(boxes[:30], valid[:30]) is None  # shorter than the library's windows
+    valid[10, 2] = False  # a box missing in one frame is left out: 5 boxes, none served
+    assert lib.start(boxes, valid) is None
+    assert lib.start(boxes[:, :4], np.ones((40, 4), bool)) is not None  # any 4 boxes match
+
+
+def test_turned_samples_are_the_turned_boxes() -> None:
+    boxes, _ = _world_boxes(0, 50, 0.7, np.array([1.0, 0.0, 2.0]))
+    wf = WindowFrame(np.array([1.0, 0.0, 2.0]), 0.4)
+    want = box_samples(wf.corners_to_window(boxes, np.ones(boxes.shape[:2], bool)))
+    got = turn_samples(box_samples(boxes), wf.shift, np.full(40, wf.yaw))
+    assert np.allclose(got, want, atol=1e-5)
+
+
+def test_the_file_round_trips_and_bad_files_name_the_problem(
+        tmp_path: Path, library_arrays: dict[str, np.ndarray]) -> None:
+    path = tmp_path / "library.npz"
+    write_library(path, library_arrays)
+    assert (tmp_path / "library_motion.npz").is_file()
+    lib = MotionLibrary.load(path)
+    boxes, _ = _world_boxes(3, 45, 0.3, np.zeros(3))
+    valid = np.ones(boxes.shape[:2], bool)
+    wf = WindowFrame.from_boxes(boxes, valid, heading=True)
+    assert np.allclose(lib.start(wf.corners_to_window(boxes, valid), valid),
+                       _library(library_arrays).start(wf.corners_to_window(boxes, valid),
+                                                      valid))
+    with pytest.raises(LibraryFileError, match="does not exist"):
+        MotionLibrary.load(tmp_path / "none.npz")
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(LibraryFileError, match="cannot be read"):
+        MotionLibrary.load(tmp_path / "bad.npz")
+    write_library(tmp_path / "short.npz", library_arrays)
+    (tmp_path / "short_motion.npz").unlink()
+    with pytest.raises(LibraryFileError, match="short_motion.npz does not exist"):
+        MotionLibrary.load(tmp_path / "short.npz")
+    np.savez(tmp_path / "short_motion.npz", **{k: library_arrays[k] for k in MOTION_ARRAYS
+                                                if k != "root"})
+    with pytest.raises(LibraryFileError, match="'root'"):
+        MotionLibrary.load(tmp_path / "short.npz")
+
+
+def test_quantised_quaternions_stay_within_half_a_step() -> None:
+    q = g.matrix_to_quat(g.random_rotation(np.random.default_rng(0), (50, 22)))
+    starts = np.array([0, 20, 21, 50])  # clips of 20, 1 and 29 frames
+    a = quantize_quats(q, starts)
+    back = dequantize_quats(a["quat_delta"], a["quat_lo"], a["quat_hi"], starts)
+    q = np.where(q[..., :1] < 0, -q, q)
+    step = (q.max(0) - q.min(0)) / (2**QUAT_BITS - 1)
+    assert np.all(np.abs(back - q) <= step / 2 + 1e-6)  # float32 ranges
+
+
+def test_sample_from_denoises_the_noised_start_once() -> None:
+    calls = []
+
+    def den(x, t):  # noqa: ANN001, ANN202
+        calls.append(int(t[0]))
+        return x
+
+    x = np.ones((2, 5, 3), np.float32)
+    out = sample_from(den, x, 1, np.zeros_like(x))
+    assert calls == [1] and np.allclose(out, x, atol=1e-3)
+    with pytest.raises(ValueError, match="start step"):
+        sample_from(den, x, 1000, x)
+
+
+def _identity(x_t, t, history, hist_mask, text, keep, corners, valid):  # noqa: ANN001, ANN202
+    """A 'model' whose answer is its input: from step 1 that is the library motion itself."""
+    return x_t.copy()
+
+
+@pytest.mark.parametrize("mode", ["play", "start"])
+def test_the_streamer_publishes_the_library_motion(
+        library_arrays: dict[str, np.ndarray], mode: str) -> None:
+    """play: the library motion itself; start at step 1 with a model that answers its input:
+    the same, plus step 1's noise."""
+    norm = Normalizer(np.zeros(MOTION_DIM, np.float32), np.ones(MOTION_DIM, np.float32))
+    cfg = StreamingConfig(history=0, context=39, steps=1, guidance=False, library=mode,
+                          library_t=1)
+    gen = StreamingGenerator(_identity, norm, cfg, scale=1.0, heading=True,
+                             library=_library(library_arrays))
+    root, loc = _clips()[1]
+    r = g.axis_angle_to_matrix(np.array([0.0, 0.9, 0.0]))
+    shift = np.array([0.5, 0.0, 0.5])
+    gt = CANONICAL.fk(loc, root)[0] @ r.T + shift  # (100, 22, 3)
+    boxes = fit_boxes(CANONICAL.fk(loc, root)[0], "puppet").astype(np.float64) @ r.T + shift
+    out = []
+    for i, c in enumerate(boxes):
+        out += gen.push(i, i, c, np.ones(6, bool))
+    assert len(out) == 100 and gen.library_windows == 100 - 39
+    # a search every 5 windows, the matched clip playing on in between
+    assert gen.player.searches == int(np.ceil((100 - 39) / 5))
+    # each full window's last frame is the library's: library windows end every 5th frame, so
+    # the clip played is up to 2 frames off the stream and placed by a fit to boxes a frame or
+    # two off (this clip turns and walks fast: 2 cm a frame)
+    last = np.array([o.positions for o in out])
+    offs = [min(np.abs(last[f] - gt[f + d]).max() for d in range(-2, 3)) for f in range(39, 98)]
+    assert max(offs) < 0.08 and np.mean(offs) < 0.05
+
+
+def test_a_generator_folder_that_asks_for_a_missing_library_says_so(tmp_path: Path) -> None:
+    import json
+
+    (tmp_path / "generator.json").write_text(json.dumps({"streaming": {"library": "play"}}))
+    with pytest.raises(ModelFileError, match="library.npz does not exist.*library 'play'"):
+        StreamingGenerator.load(tmp_path)
+    with pytest.raises(ValueError, match="needs a motion library"):
+        StreamingGenerator(_identity, Normalizer(np.zeros(MOTION_DIM), np.ones(MOTION_DIM)),
+                           StreamingConfig(library="start"))
+    with pytest.raises(ValueError, match="expected one of"):
+        StreamingGenerator(_identity, Normalizer(np.zeros(MOTION_DIM), np.ones(MOTION_DIM)),
+                           StreamingConfig(library="on"))
