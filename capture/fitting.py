@@ -123,9 +123,16 @@ class FitConfig:
     """Defaults, with the reason for each value."""
 
     min_visible: float = 0.25  # mask area below this x the part's recent median: missing
+    usual_cap: float = 2.0  # monocular: that median counted at most this x the area its box was
+    # made from (a mask that leaked onto a hand for a while, 3-4x its prompt area, made the
+    # teddy's arm_r at 0.5-0.8x its prompt area "a sliver": missing 15 frames, frames 125-139)
     regrow: float = 2.0  # mask area above this x the area its box was made from: a fresh box
     refit_visible: float = 0.6  # a lost part gets a fresh box once this much of it shows
     max_jump_m: float = 0.15  # a part found again further than this from where it was: wrong
+    jump_grow_m: float = 0.05  # monocular: ... plus this per frame it has been missing (its box
+    # stays where it was lost while the toy moves on: a head lost at 3 cm/frame was 0.15-0.2 m
+    # from its box 2 frames later and never found again; teddy frames 75-89)
+    max_jump_cap_m: float = 0.45  # ... up to this
     max_step_m: float = 0.05  # a pose moving its box further in one frame is rejected
     max_turn_deg: float = 25.0  # likewise a pose turning further in one frame
     outline_quality: float = 0.6  # pose quality for its box outline to guide segmentation
@@ -253,6 +260,7 @@ class PartFitter(PuppetModel):
         self._height: dict[int, float] = {}  # standing part -> its box centre's height (world Y)
         self._agreed: dict[int, int] = {}  # standing part -> frame its heading search agreed
         self._joint: dict[int, np.ndarray] = {}  # child -> (3,) its box centre, parent frame
+        self._seen: dict[int, int] = {}  # part -> frame_no of its last measurement
 
     def add_part(self) -> None:
         self.parts.append(None)
@@ -421,7 +429,11 @@ class PartFitter(PuppetModel):
         outlined = self._from_outline
         c_old = old.world_from_part @ np.append((old.lo + old.hi) / 2, 1.0)
         c_new = fresh.world_from_part @ np.append((fresh.lo + fresh.hi) / 2, 1.0)
-        if np.linalg.norm(c_new[:3] - c_old[:3]) > self.cfg.max_jump_m:
+        jump = self.cfg.max_jump_m
+        if depth is None:  # it may have moved on while it was missing
+            gap = max(self.frame_no - self._seen.get(k, self.frame_no) - 1, 0)
+            jump = min(jump + self.cfg.jump_grow_m * gap, max(self.cfg.max_jump_cap_m, jump))
+        if np.linalg.norm(c_new[:3] - c_old[:3]) > jump:
             return False  # a wrong region: keep looking
         r_old = old.world_from_part[:3, :3]
         r_new = fresh.world_from_part[:3, :3]
@@ -440,6 +452,14 @@ class PartFitter(PuppetModel):
     def shows_more(self, k: int, labels: np.ndarray) -> bool:
         """Part k now shows ``regrow`` x the area its box was made from (it was partly hidden)."""
         return int(np.count_nonzero(labels == k + 1)) > self.cfg.regrow * self._init_area[k]
+
+    def _usual_area(self, k: int, mono: bool) -> float:
+        """Part k's usual mask area (px): the median of its recent measured areas; monocular,
+        at most ``usual_cap`` x the area its box was made from (0 before any)."""
+        usual = float(np.median(self._areas[k])) if self._areas[k] else 0.0
+        if mono and self._init_area[k] > 0:
+            usual = min(usual, self.cfg.usual_cap * self._init_area[k])
+        return usual
 
     def well_visible(self, k: int, labels: np.ndarray) -> bool:
         """Part k shows at least ``refit_visible`` of its usual area."""
@@ -515,6 +535,9 @@ class PartFitter(PuppetModel):
                         or m.n_points == 0 or not locked):
                     self.low_confidence[k] = True
                     m.quality = min(m.quality, self.cfg.low_quality)
+        for k, m in enumerate(meas):
+            if m is not None:
+                self._seen[k] = self.frame_no
         # a followed part's pose is stale: its next PnP pose is not gated against it
         self.fresh = [m is not None and m.n_points > 0 for m in meas]
         self.confident = [m is not None and m.quality >= self.cfg.outline_quality for m in meas]
@@ -528,7 +551,7 @@ class PartFitter(PuppetModel):
         c = self.cfg.boxes
         area = (int(self._stats[0][k]) if self._stats is not None and k < len(self._stats[0])
                 else int(np.count_nonzero(labels == k + 1)))
-        if self._areas[k] and area < self.cfg.min_visible * float(np.median(self._areas[k])):
+        if self._areas[k] and area < self.cfg.min_visible * self._usual_area(k, depth is None):
             return None  # a sliver of the part cannot fix its 3D pose: missing, not guessed
         idx = np.flatnonzero((tracker.part == k) & np.isfinite(tracker.anchor[:, 0]))
         anchors = tracker.anchor[idx]
@@ -850,8 +873,7 @@ class PartFitter(PuppetModel):
         counts, centroids = self._stats if self._stats is not None else label_stats(
             labels, len(self.parts))
         n = int(counts[k])
-        usual = float(np.median(self._areas[k])) if self._areas[k] else 0.0
-        if n < self.cfg.follow_min_px or n < self.cfg.min_visible * usual:
+        if n < self.cfg.follow_min_px or n < self.cfg.min_visible * self._usual_area(k, True):
             return None
         cam_from_world = invert_transform(self.world_from_camera)
         mid = np.append((box.lo + box.hi) / 2, 1.0)
