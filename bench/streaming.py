@@ -54,6 +54,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "runtime's)")
     p.add_argument("--smooth", type=float, nargs="+", default=None,
                    help="causal smoothing weights to measure (default: the runtime's)")
+    p.add_argument("--guide-smooth", type=float, nargs="+", default=None,
+                   help="low-pass weights on guidance's pull to measure (StreamingConfig."
+                   "guide_smooth; default: the runtime's)")
+    p.add_argument("--box-noise", type=float, default=0.0, metavar="CM",
+                   help="add capture-like noise to the proxy boxes: each box moved by this "
+                   "many cm (standard deviation per axis) afresh every frame")
+    p.add_argument("--dropout", type=float, default=0.0, metavar="SHARE",
+                   help="capture-like losses: each box but the first missing this share of "
+                   "the frames, in runs of 5-30 frames (a part the tracker lost for a while)")
     p.add_argument("--library", nargs="+", choices=["off", "play", "start"], default=None,
                    help="motion library modes to measure (models.motion_library; default: "
                         "the runtime's)")
@@ -153,6 +162,27 @@ def whole_window_jerk(gen, boxes: list[np.ndarray], window: int = 40) -> float: 
     return float(np.mean([jitter(p) for p in pos]))
 
 
+def capture_like(boxes: list[np.ndarray], noise_m: float, dropout: float, seed: int = 0
+                 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Proxy boxes (T, K, 8, 3) per clip as a tracker gives them: each box shifted by
+    Gaussian noise of ``noise_m`` per axis every frame, and every box but the first missing
+    ``dropout`` of the frames in runs of 5-30 frames -> (boxes, valid (T, K))."""
+    rng = np.random.default_rng(seed)
+    out_b, out_v = [], []
+    for b in boxes:
+        t, k = b.shape[:2]
+        nb = b + rng.normal(0.0, noise_m, (t, k, 1, 3)).astype(b.dtype) if noise_m else b
+        v = np.ones((t, k), bool)
+        for j in range(1, k):
+            while dropout > 0 and (~v[:, j]).mean() < dropout:
+                n = int(rng.integers(5, 31))
+                s0 = int(rng.integers(0, max(t - n, 1)))
+                v[s0:s0 + n, j] = False
+        out_b.append(nb)
+        out_v.append(v)
+    return out_b, out_v
+
+
 def run(args: argparse.Namespace) -> int:
     from distill.proxy_boxes import fit_boxes, grouping_sides
     from models.guidance import coverage
@@ -160,8 +190,8 @@ def run(args: argparse.Namespace) -> int:
     from models.metrics import jitter, mpjpe
 
     clips = load_clips(args.data, args.clips, args.frames, args.native_heading)
-    boxes = [fit_boxes(p, "puppet") for p in clips]
-    valid = [np.ones(b.shape[:2], bool) for b in boxes]
+    truth = [fit_boxes(p, "puppet") for p in clips]  # coverage is against these
+    boxes, valid = capture_like(truth, args.box_noise / 100.0, args.dropout)
     from models.motion_library import MotionLibrary
 
     base = StreamingGenerator.load(args.model, threads=args.threads)
@@ -174,20 +204,24 @@ def run(args: argparse.Namespace) -> int:
     histories = args.histories or [base.cfg.history]
     hops = args.hops or [base.cfg.hop]
     smooths = args.smooth if args.smooth is not None else [base.cfg.smooth]
+    guide_smooths = (args.guide_smooth if args.guide_smooth is not None
+                     else [base.cfg.guide_smooth])
     contexts = args.contexts if args.contexts is not None else [base.cfg.context]
     rows = []
     print(f"{len(clips)} val clips x {args.frames} frames, {base.cfg.sampler} {steps} steps, "
           f"guidance {'off' if args.no_guidance else 'on'}")
     refs: dict[tuple[str, int], float] = {}
-    for history, hop, smooth, context, library_mode, library_t in itertools.product(
-            histories, hops, smooths, contexts, library_modes, library_ts):
+    for history, hop, smooth, guide_smooth, context, library_mode, library_t in (
+            itertools.product(histories, hops, smooths, guide_smooths, contexts,
+                              library_modes, library_ts)):
         if history and context:
             continue  # context is for history 0 (history is a prefix of the window)
         if library_mode != "start" and library_t != library_ts[0]:
             continue  # the step only matters when starting from the library
         if True:
             cfg = {"history": history, "hop": hop, "steps": steps,
-                   "guidance": not args.no_guidance, "smooth": smooth, "context": context,
+                   "guidance": not args.no_guidance, "smooth": smooth,
+                   "guide_smooth": guide_smooth, "context": context,
                    "library": library_mode, "library_t": library_t}
             gen = StreamingGenerator(base.den, base.norm, dataclasses.replace(base.cfg, **cfg),
                                      heading=base.heading, library=library)
@@ -199,13 +233,14 @@ def run(args: argparse.Namespace) -> int:
             ref = refs[key]
             lat, seams, withins, cov, err, jit, jit_gt = [], [], [], [], [], [], []
             r_start, r_end = [], []
-            for p_gt, c, v in zip(clips, boxes, valid, strict=True):
+            for p_gt, c, v, c_gt in zip(clips, boxes, valid, truth, strict=True):
                 pos, ms = stream_clip(gen, c, v)
                 lat += ms
                 s, w = seam_jerk(pos, hop)
                 seams.append(s)
                 withins.append(w)
-                cov.append(coverage(pos, c[: len(pos)], v[: len(pos)]))
+                cov.append(coverage(pos, c_gt[: len(pos)], np.ones(c_gt.shape[:2], bool)[
+                    : len(pos)]))
                 err.append(mpjpe(pos, p_gt[: len(pos)]))
                 jit.append(jitter(pos))
                 jit_gt.append(jitter(p_gt))
@@ -228,6 +263,7 @@ def run(args: argparse.Namespace) -> int:
             w = row["within_jerk"]
             lib = library_mode + (f" {library_t}" if library_mode == "start" else "")
             print(f"history {history:3d} context {context:2d} hop {hop:2d} smooth {smooth:.2f} "
+                  f"guide-smooth {guide_smooth:.2f} "
                   f"library {lib}: "
                   "latency p50 "
                   f"{row['latency_ms']['p50']:6.1f}"

@@ -227,6 +227,8 @@ class StreamingConfig:
     # predicts x0 with no skip path: even at step 30 it loses 1.2 cm, 3 cm on a window's
     # last frame)
     library_t: int = 250  # the "start" mode's diffusion step
+    guide_smooth: float = 0.0  # weight of the past in the low-pass on guidance's pull
+    # (models.inference StreamingGenerator._correction); 0: the pull as guidance gives it
     smooth: float = 0.0  # causal alpha-beta blend of each new frame's features with the
     # constant-velocity prediction from the last two published frames: 0 = off, else the weight
     # of the prediction (0.5: poles at |z| = 0.71, no lag on constant-velocity motion)
@@ -307,6 +309,7 @@ class StreamingGenerator:
         self.library_windows = 0  # windows that started from a library window
         self._from_library: bool | None = None  # what the last window came from
         self._settle = 0  # frames left to smooth harder after a switch
+        self._pull: list[np.ndarray] | None = None  # guidance's pull, filtered (_correction)
         self.heading = heading  # the model's window frame is turned to the boxes' heading
         self.foot_lock = FootLock()
         self.sides: np.ndarray | None = None  # (K,) models.sides of the box slots
@@ -326,6 +329,7 @@ class StreamingGenerator:
         # noise per timeline frame, drawn once: a frame sees the same noise in every window it
         # is part of, so successive windows agree and the stream does not flicker
         self.noise: deque[np.ndarray] = deque(maxlen=span)
+        self.slots = 0  # the puppet's box count: the most boxes a frame has had
         self.masked_boxes = 0  # boxes pushed as valid with NaN/inf corners (used as missing)
         self.dropped_frames = 0  # frames of windows that came out non-finite (not published)
 
@@ -362,7 +366,7 @@ class StreamingGenerator:
 
     def reset(self) -> None:
         self.foot_lock.reset()
-        self._from_library, self._settle = None, 0
+        self._from_library, self._settle, self._pull = None, 0, None
         if self.player is not None:
             self.player.reset()
         self.published.clear()
@@ -385,6 +389,7 @@ class StreamingGenerator:
             raise ValueError(f"corners must be (K<=8, 8, 3), got {corners.shape}")
         if valid.shape != (len(corners),):
             raise ValueError(f"valid must be ({len(corners)},), got {valid.shape}")
+        self.slots = max(self.slots, len(corners))
         finite = np.all(np.isfinite(corners), axis=(1, 2))
         self.masked_boxes += int((valid & ~finite).sum())
         valid = valid & finite  # a NaN/inf box is a missing box; its corners are never used
@@ -435,6 +440,25 @@ class StreamingGenerator:
             prev = [*prev[-1:], out[i]]
         return out.astype(np.float32)
 
+    def _correction(self, delta: np.ndarray) -> np.ndarray:
+        """Guidance's pull (n, 139) world features, guided less unguided, low-passed over
+        time by two cascaded exponential filters of weight ``guide_smooth`` (a critically
+        damped second-order filter: a pull that jumps, as a box's noise or a box coming and
+        going makes it, eases in without a kink). Contacts are not pulled."""
+        a = self.cfg.guide_smooth
+        out = np.zeros_like(delta)
+        if a <= 0:
+            out[:, :CONTACT.start] = delta[:, :CONTACT.start]
+            return out
+        for i, d in enumerate(delta[:, :CONTACT.start].astype(np.float64)):
+            if self._pull is None:
+                self._pull = [d, d]
+            else:
+                self._pull[0] = a * self._pull[0] + (1 - a) * d
+                self._pull[1] = a * self._pull[1] + (1 - a) * self._pull[0]
+            out[i, :CONTACT.start] = self._pull[1]
+        return out
+
     def _generate(self) -> list[SkeletonOut]:
         hop = len(self.pending)
         hist = np.array(list(self.published)[-self.cfg.history:]) if (
@@ -454,7 +478,7 @@ class StreamingGenerator:
         # a full window without history may start from the nearest library window, which
         # fixes the facing too; else both facings (one batch of two) when named left/right
         # parts can tell them apart and no history fixes the facing already (models.sides)
-        start = self.player.start(corners, valid, wf) if (
+        start = self.player.start(corners, valid, wf, self.slots or None, hop) if (
             self.player is not None and not h) else None
         frames = [wf, wf.flipped()] if (start is None and self.heading and not h and has_sides(
             self.sides, valid)) else [wf]
@@ -504,10 +528,15 @@ class StreamingGenerator:
         # out (a part the tracker keeps losing) would pull the joints to it and let go
         held = v[0, max(0, t - GUIDE_AFTER):].all(axis=0)  # (K,)
         g_valid = v[0, n0:] & held[None]
+        new = wf.features_to_world(motion_to_features(root[n0:], rot[n0:], contacts[n0:]))
         if self.cfg.guidance and g_valid.any():  # FK is per frame: guide the new ones only
             root[n0:], rot[n0:] = guide_motion(root[n0:], rot[n0:], c_local[0, n0:],
                                                g_valid, GuidanceConfig())
-        new = wf.features_to_world(motion_to_features(root[n0:], rot[n0:], contacts[n0:]))
+            guided = wf.features_to_world(motion_to_features(root[n0:], rot[n0:],
+                                                             contacts[n0:]))
+            new = new + self._correction(guided - new)
+        elif self.cfg.guide_smooth > 0:
+            new = new + self._correction(np.zeros_like(new))  # the last pull lets go smoothly
         if self.cfg.smooth > 0:  # in the world frame, where published frames live
             new = self._smooth(new)
         root_w, rot_w, planted = features_to_motion(new)  # (n, 3), (n, 22, 3, 3) world

@@ -2,12 +2,13 @@
 
 A few-step generator trained on this CPU regresses towards the mean (session 5: 9.5 cm MPJPE
 at 6 boxes), while copying the nearest training window by its proxy boxes gets 5.3 cm
-(``dancingbox eval``'s ``retrieval`` row). The runtime combines them, SDEdit-style: a window's
-boxes look up the nearest library window (motion matching over box descriptors, boxes matched
-as a set), that motion is noised to diffusion step ``library_t`` and the denoiser, conditioned
-on the boxes, takes it from there in one call (:func:`models.diffusion.sample_from`). The
-denoiser keeps what fits the boxes and fixes what does not; a box count the library has no
-entries for, or a window shorter than the library's, falls back to sampling from noise.
+(``dancingbox eval``'s ``retrieval`` row). The runtime ("play", :class:`LibraryPlayer`) plays
+the library as a motion-matching database: a window's boxes look up the nearest library window
+(boxes matched as a set, in any slot order), its motion is placed on the boxes and played on
+frame by frame, switches between clips are inertialized, and guidance pulls the joints onto the
+boxes. "start" instead noises the library motion to diffusion step ``library_t`` for one
+denoiser call (:func:`models.diffusion.sample_from`). A box count the library has no index for
+falls back to the denoiser.
 
 The file (``library.npz`` beside ``generator.onnx``, written by ``python -m
 distill.library_build``) holds:
@@ -41,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from models.geometry import quat_to_matrix
-from models.motion_repr import WindowFrame, motion_to_features, yaw_matrix
+from models.motion_repr import CONTACT, WindowFrame, motion_to_features, yaw_matrix
 from models.skeleton import CANONICAL, NUM_JOINTS, foot_contacts
 
 _TRIU = np.triu_indices(3)
@@ -148,6 +149,40 @@ def assignment_cost(cost: np.ndarray) -> np.ndarray:
     return total
 
 
+_INJECT: dict[tuple[int, int], np.ndarray] = {}
+
+
+def injections(k: int, b: int) -> np.ndarray:
+    """Every one-to-one map of ``b`` query boxes into ``k`` slots (P, b), b <= k."""
+    if (k, b) not in _INJECT:
+        _INJECT[k, b] = np.array(list(itertools.permutations(range(k), b)), np.int64)
+    return _INJECT[k, b]
+
+
+def masked_costs(fine: np.ndarray, fine_sq: np.ndarray, query: np.ndarray, mask: np.ndarray
+                 ) -> np.ndarray:
+    """Squared descriptor distances between entry slots and query boxes over the sampled
+    frames where the query box was seen. fine (N, K, F * 9) and fine_sq (N, K, F) of the
+    entries; query (B, F * 9) and mask (B, F) (1 where seen) of the query's boxes ->
+    (N, K, B)."""
+    n, k, d = fine.shape
+    md = np.repeat(mask.astype(np.float32), d // mask.shape[1], axis=1)  # (B, F * 9)
+    qm = (query * md).astype(np.float32)
+    cross = (fine.reshape(n * k, d) @ qm.T).reshape(n, k, -1)  # (N, K, B)
+    return ((qm * query).sum(1)[None, None] - 2.0 * cross
+            + fine_sq @ mask.T.astype(np.float32))
+
+
+def best_injection(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cheapest one-to-one map of B query boxes into K entry slots: cost (N, K, B) ->
+    (total (N,), the map (N, B): the slot of each query box)."""
+    n, k, b = cost.shape
+    inj = injections(k, b)  # (P, B)
+    picked = cost[:, inj, np.arange(b)[None, :]].sum(-1)  # (N, P)
+    best = picked.argmin(1)
+    return picked[np.arange(n), best], inj[best]
+
+
 @dataclass
 class _Index:
     coarse: np.ndarray  # (E, F * (9 + K)) float32
@@ -156,6 +191,8 @@ class _Index:
     last: np.ndarray  # (E,) last frame of each entry
     shift: np.ndarray  # (E, 3) window anchor
     yaw: np.ndarray  # (E,) window heading
+    fine_sq: np.ndarray  # (E, K, F) squared norm of each box's descriptor per sampled frame
+    ahead: np.ndarray  # (E,) frames its clip goes on for after the entry's last frame
 
 
 def motion_path(index_path: str | Path) -> Path:
@@ -231,46 +268,98 @@ class MotionLibrary:
                          np.repeat(yaw[:, None], s.shape[1], 1).astype(np.float32))
         coarse, fine = describe(s)
         coarse = coarse.astype(np.float32)
-        return _Index(coarse, (coarse**2).sum(1), fine.astype(np.float32), last, shift, yaw)
+        fine = fine.astype(np.float32)
+        fine_sq = (fine.reshape(len(fine), k, -1, 9) ** 2).sum(-1)  # (E, K, F)
+        ends = self.clip_start[np.searchsorted(self.clip_start, last, side="right")]
+        return _Index(coarse, (coarse**2).sum(1), fine, last, shift, yaw, fine_sq,
+                      ends - 1 - last)
 
-    def match(self, corners: np.ndarray, valid: np.ndarray, n: int = 1
+    def served(self, valid: np.ndarray, slots: int | None = None) -> int | None:
+        """The box count of the index that serves a window's valid (T, K): the number of
+        boxes valid throughout, or, when ``slots`` (the puppet's box count) is one the library
+        serves and one of its boxes was seen at a sampled frame, ``slots`` itself (boxes missing
+        at some sampled frames are matched where seen, into that index's slots: :meth:`query`);
+        None: not served."""
+        v = np.asarray(valid, bool)
+        rows = v[self.window - 1 - self.offsets] if len(v) == self.window else v[:0]
+        if slots is not None and slots in self._raw and rows[:, :slots].any():
+            return slots
+        k = int(v.all(axis=0).sum())
+        return k if k in self._raw and len(v) == self.window else None
+
+    def query(self, corners: np.ndarray, valid: np.ndarray, slots: int | None = None
+              ) -> tuple[np.ndarray, np.ndarray | None, int] | None:
+        """A window's sampled boxes (corners (T, K, 8, 3) in its window frame): (samples
+        (F, B, 9), mask (F, B) of the sampled frames each box was seen in or None when every
+        box was seen in all, the serving index's box count); None: not served
+        (:meth:`served`). With a mask, B <= that count: only boxes seen at least once."""
+        k = self.served(valid, slots)
+        if k is None:
+            return None
+        v = np.asarray(valid, bool)
+        rows = self.window - 1 - self.offsets
+        c = np.asarray(corners, np.float64)
+        if k == slots:
+            m = v[rows][:, :slots]  # (F, slots)
+            if m.all():
+                return box_samples(c[rows][:, :slots]), None, k
+            seen = m.any(axis=0)
+            return box_samples(c[rows][:, :slots][:, seen]), m[:, seen], k
+        return box_samples(c[rows][:, v.all(axis=0)]), None, k
+
+    def _index_of(self, k: int) -> _Index:
+        if k not in self._index:
+            self._index[k] = self._build(k)
+        return self._index[k]
+
+    def match(self, corners: np.ndarray, valid: np.ndarray, n: int = 1,
+              slots: int | None = None, ahead: int = 0
               ) -> list[tuple[int, bool, float]] | None:
         """The ``n`` nearest entries to a window (corners (T, K, 8, 3) in its window frame),
         nearest first: (entry, turned by pi, assignment cost); None when the window is not
-        ``window`` frames long or the library has no entries for its number of boxes valid
-        throughout."""
-        if corners.shape[0] != self.window:
+        ``window`` frames long or the library has no entries for it (:meth:`served`). Boxes
+        seen throughout: a set descriptor keeps the ``TOP`` nearest, then the exact
+        assignment; with boxes missing at times (``slots``), the seen boxes' per-frame
+        distances to each entry slot (missing frames left out) rank entries by their lower
+        bound (each box to its nearest slot), then the exact one-to-one map. ``ahead``: only
+        entries whose clip plays on for at least that many frames (a stream plays on)."""
+        qs = self.query(corners, valid, slots)
+        if qs is None:
             return None
-        keep = np.asarray(valid).all(axis=0)
-        k = int(keep.sum())
-        if k not in self._raw:
-            return None
-        if k not in self._index:
-            self._index[k] = self._build(k)
-        idx = self._index[k]
-        c = np.asarray(corners, np.float64)[:, keep][self.window - 1 - self.offsets]
-        q = box_samples(c)  # (F, K, 9)
+        q, mask, k = qs
+        idx = self._index_of(k)
         flip = turn_samples(q, np.zeros(3), np.full(len(q), np.pi))  # the other facing
         found: list[tuple[int, bool, float]] = []
-        for turned, qs in ((False, q), (True, flip)):
-            qc, qf = describe(qs)
-            qc = qc.astype(np.float32)
-            d = idx.coarse_sq - 2.0 * (idx.coarse @ qc)  # + |qc|^2, the same for every entry
-            cand = np.argpartition(d, min(TOP, len(d) - 1))[:TOP]
-            cost = ((qf[None, :, None].astype(np.float32) - idx.fine[cand][:, None]) ** 2
-                    ).sum(-1)  # (n, K, K)
-            a = assignment_cost(cost)
+        for turned, qs_ in ((False, q), (True, flip)):
+            qc, qf = describe(qs_)
+            if mask is None:
+                qc = qc.astype(np.float32)
+                d = idx.coarse_sq - 2.0 * (idx.coarse @ qc)  # + |qc|^2, the same for all
+                d[idx.ahead < ahead] = np.inf
+                cand = np.argpartition(d, min(TOP, len(d) - 1))[:TOP]
+                cand = cand[np.isfinite(d[cand])]
+                cost = ((qf[None, :, None].astype(np.float32) - idx.fine[cand][:, None]) ** 2
+                        ).sum(-1)  # (n, K, K)
+                a = assignment_cost(cost)
+            else:
+                cost = masked_costs(idx.fine, idx.fine_sq, qf.astype(np.float32), mask.T)
+                bound = cost.min(axis=1).sum(axis=1)  # (E,) each box to its nearest slot
+                bound[idx.ahead < ahead] = np.inf
+                cand = np.argpartition(bound, min(TOP, len(bound) - 1))[:TOP]
+                cand = cand[np.isfinite(bound[cand])]
+                a = best_injection(cost[cand])[0]
             found += [(int(cand[i]), turned, float(a[i])) for i in np.argsort(a)[:n]]
-        return sorted(found, key=lambda f: f[2])[:n]
+        return sorted(found, key=lambda f: f[2])[:n] or None
 
-    def alignment(self, entry: int, turned: bool, k: int, query: np.ndarray | None = None
-                  ) -> tuple[int, np.ndarray, np.ndarray]:
+    def alignment(self, entry: int, turned: bool, k: int, query: np.ndarray | None = None,
+                  mask: np.ndarray | None = None) -> tuple[int, np.ndarray, np.ndarray]:
         """(last frame, turn (3, 3), shift (3,)) of entry ``entry`` of the ``k``-box index:
         library point p -> query window frame ``turn @ (p - shift)``. With the ``query``'s
         samples (F, K, 9) (window frame), the placement is refined by the ground-plane rigid
         fit (yaw and x/z shift) of the entry's box centres onto the query's, boxes paired by
         the cheapest assignment: the window frames' anchor and heading come from one frame
-        each, the fit uses every sampled frame."""
+        each, the fit uses every sampled frame (with ``mask`` (F, B): the query's B boxes
+        only where seen, each mapped to its cheapest slot)."""
         idx = self._index[k]
         turn = yaw_matrix(-idx.yaw[entry] + (np.pi if turned else 0.0))
         shift = idx.shift[entry]
@@ -279,21 +368,30 @@ class MotionLibrary:
             ent = idx.fine[entry].reshape(k, f, 9)  # (K, F, 9) entry's own window frame
             if turned:  # the entry as seen from the query's other facing
                 ent = ent * np.array([-1.0, 1, -1, 1, -1, 1, 1, -1, 1])  # R_y(pi) on c, m
-            qf = describe(query)[1].reshape(k, f, 9)
-            cost = ((qf[:, None] - ent[None]) ** 2).sum((-1, -2))  # (K, K)
-            perm = min(itertools.permutations(range(k)),
-                       key=lambda pr: cost[np.arange(k), list(pr)].sum()) if k <= 6 else \
-                np.argmin(cost, axis=1)
+            b_ = len(query[0])
+            qf = describe(query)[1].reshape(b_, f, 9)
+            if mask is None:
+                cost = ((qf[:, None] - ent[None]) ** 2).sum((-1, -2))  # (K, K)
+                perm = min(itertools.permutations(range(k)),
+                           key=lambda pr: cost[np.arange(k), list(pr)].sum()) if k <= 6 else \
+                    np.argmin(cost, axis=1)
+                w = np.ones(b_ * f)
+            else:
+                cost = masked_costs(ent.reshape(1, k, -1).astype(np.float32),
+                                    (ent**2).sum(-1)[None].astype(np.float32),
+                                    qf.reshape(b_, -1).astype(np.float32), mask.T)
+                perm = best_injection(cost)[1][0]
+                w = mask.T.reshape(-1).astype(np.float64)  # (B * F) where seen
             a = ent[list(perm), :, :3].reshape(-1, 3)[:, [0, 2]]  # entry centres (x, z)
             b = qf[:, :, :3].reshape(-1, 3)[:, [0, 2]]  # query centres
-            ca, cb = a.mean(0), b.mean(0)
+            ca, cb = (w @ a) / w.sum(), (w @ b) / w.sum()
             da, db = a - ca, b - cb
             # yaw_matrix(theta) maps (x, z) to (x cos + z sin, -x sin + z cos); the turn only
             # where the centres spread enough on the ground to define one (one box standing
             # still, or boxes stacked above each other, do not)
-            theta = float(np.arctan2((da[:, 1] * db[:, 0] - da[:, 0] * db[:, 1]).sum(),
-                                     (da * db).sum())) if min(
-                (da**2).sum(1).mean(), (db**2).sum(1).mean()) > MIN_SPREAD_M**2 else 0.0
+            theta = float(np.arctan2(w @ (da[:, 1] * db[:, 0] - da[:, 0] * db[:, 1]),
+                                     w @ (da * db).sum(1))) if min(
+                w @ (da**2).sum(1), w @ (db**2).sum(1)) / w.sum() > MIN_SPREAD_M**2 else 0.0
             r = yaw_matrix(theta)
             t = np.array([cb[0], 0.0, cb[1]]) - r @ np.array([ca[0], 0.0, ca[1]])
             turn = r @ turn
@@ -306,12 +404,18 @@ class MotionLibrary:
         i = int(np.searchsorted(ends, last))
         return i if i < len(ends) and ends[i] == last else None
 
-    def entry_cost(self, entry: int, turned: bool, query: np.ndarray, k: int) -> float:
-        """Assignment cost of one entry against a query's samples (F, K, 9) (window frame;
-        turned by pi when ``turned``), as :meth:`match` ranks them."""
+    def entry_cost(self, entry: int, turned: bool, query: np.ndarray, k: int,
+                   mask: np.ndarray | None = None) -> float:
+        """Assignment cost of one entry against a query's samples (F, B, 9) (window frame;
+        turned by pi when ``turned``; ``mask`` (F, B) as :meth:`query` gives), as
+        :meth:`match` ranks them."""
         if turned:
             query = turn_samples(query, np.zeros(3), np.full(len(query), np.pi))
-        qf = describe(query)[1].astype(np.float32)  # (K, F * 9)
+        qf = describe(query)[1].astype(np.float32)  # (B, F * 9)
+        if mask is not None:
+            idx = self._index[k]
+            return float(best_injection(masked_costs(
+                idx.fine[entry][None], idx.fine_sq[entry][None], qf, mask.T))[0][0])
         cost = ((qf[:, None] - self._index[k].fine[entry][None]) ** 2).sum(-1)  # (K, K)
         return float(assignment_cost(cost[None])[0])
 
@@ -352,6 +456,32 @@ def motion_features(root: np.ndarray, rot: np.ndarray) -> np.ndarray:
     return motion_to_features(root, rot, foot_contacts(pos, 20.0)).astype(np.float32)
 
 
+# Player defaults, measured side by side (session 7) on bench streaming (6 val clips, smooth
+# 0.6, guide_smooth 0.5) and on a demo's box stream replayed (15 s, parts lost at times):
+# keep 1.25 / fade 6: 5.6 cm, seam jerk 65, demo jerk 309; keep 2 / fade 10: 5.8 cm, 57, 152
+# (fade 20: 8.1 cm). The demo's boxes are noisy and come and go: a clip kept longer and
+# switches that ease in matter more to a user than 2 mm on clean boxes.
+KEEP = 2.0  # a search keeps the playing clip unless a match costs less than 1/KEEP of it
+FADE = 10  # frames over which a switch's offset decays (inertialization, 0.5 s at 20 fps)
+
+
+def inertial_offset(x0: np.ndarray, v0: np.ndarray, a0: np.ndarray, t: np.ndarray,
+                    t1: float) -> np.ndarray:
+    """Inertialization (Bollo, GDC 2018): the offset from the old motion to the new one,
+    x0 at the switch with velocity v0 and acceleration a0 (per frame, per frame^2; (D,)),
+    decayed to 0 by the quintic that reaches 0 with zero velocity and acceleration at ``t1``
+    frames, at frames ``t`` (N,) since the switch -> (N, D). (Bollo shortens ``t1`` where a
+    component already moves towards 0, against overshoot; at 20 fps that turned the decay into
+    a jerk of its own, so the full ``t1`` is kept.)"""
+    x0, v0, a0 = (np.asarray(a, np.float64) for a in (x0, v0, a0))
+    t1 = np.full(x0.shape, float(t1))
+    a = -(a0 * t1**2 + 6 * v0 * t1 + 12 * x0) / (2 * t1**5)
+    b = (3 * a0 * t1**2 + 16 * v0 * t1 + 30 * x0) / (2 * t1**4)
+    c = -(3 * a0 * t1**2 + 12 * v0 * t1 + 20 * x0) / (2 * t1**3)
+    tt = np.clip(np.asarray(t, np.float64)[:, None], 0.0, t1[None])  # (N, D)
+    return (((((a * tt + b) * tt + c) * tt + a0 / 2) * tt + v0) * tt + x0)
+
+
 @dataclass
 class _Playing:
     last: int  # library frame the current window ends on
@@ -374,72 +504,111 @@ class LibraryPlayer:
     search is due. So successive windows start from one continuous motion instead of a new
     match each frame."""
 
-    def __init__(self, library: MotionLibrary, search_every: int = 5, keep: float = 1.25,
-                 fade: int = 5) -> None:
+    def __init__(self, library: MotionLibrary, search_every: int = 5, keep: float = KEEP,
+                 fade: int = FADE) -> None:
         self.library, self.search_every, self.keep, self.fade = library, search_every, keep, fade
         self.searches = self.switches = 0
         self._playing: _Playing | None = None
-        self._old: _Playing | None = None  # the clip being faded out
-        self._fading = 0  # windows of the fade done
+        # the last switch's offset (x0, v0, a0: (139,) world features) and frames since it
+        self._inert: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._since = 0
 
     def reset(self) -> None:
-        self._playing = self._old = None
+        self._playing, self._inert = None, None
 
-    def _plays_on(self, p: _Playing | None, k: int | None = None) -> bool:
-        """Whether ``p`` can play one more frame (of its clip; with ``k``, for k boxes)."""
+    def _offset(self, since: int, n: int) -> np.ndarray:
+        """The switch offset (n, 139) at the window's last n frames, ``since`` frames after the
+        switch at the last one (0 before any switch, or once decayed)."""
+        if self._inert is None:
+            return np.zeros((n, 139))
+        t = since - np.arange(n - 1, -1, -1)  # frames since the switch, oldest first
+        return inertial_offset(*self._inert, t, self.fade)
+
+    def _plays_on(self, p: _Playing | None, k: int | None = None, ahead: int = 1) -> bool:
+        """Whether ``p`` can play ``ahead`` more frames (of its clip; with ``k``, for k
+        boxes)."""
         lib = self.library
-        return (p is not None and (k is None or p.k == k) and p.last + 1 < len(lib.root)
-                and lib.same_clip(p.last - lib.window + 2, p.last + 1))
+        return (p is not None and (k is None or p.k == k) and p.last + ahead < len(lib.root)
+                and lib.same_clip(p.last - lib.window + 2, p.last + ahead))
 
-    def _features(self, p: _Playing, frame: WindowFrame) -> np.ndarray:
-        root, rot = self.library.frames(p.last, p.turn, p.shift)  # the search's window frame
-        return frame.features_to_window(p.frame.features_to_world(motion_features(root, rot)))
+    def _world(self, p: _Playing, last: int | None = None) -> np.ndarray:
+        """World features (T, 139) of the clip's window ending at library frame ``last``
+        (default: where it is)."""
+        root, rot = self.library.frames(p.last if last is None else last, p.turn, p.shift)
+        return p.frame.features_to_world(motion_features(root, rot))
 
-    def start(self, corners: np.ndarray, valid: np.ndarray, frame: WindowFrame
-              ) -> np.ndarray | None:
+    def _switch(self, old: _Playing, new: _Playing, step: int, on: bool) -> None:
+        """Start the offset from where the stream was going (the old clip played on by
+        ``step`` frames, or carried on at its velocity where it cannot, plus what is left of
+        an earlier offset) to the new clip, in position, velocity and acceleration."""
+        self.switches += 1
+        was = self._world(old) + self._offset(self._since - step, self.library.window)
+        if on:
+            ahead = self._world(old, old.last + step)
+            ahead = ahead + self._offset(self._since, len(ahead))
+        else:  # the old clip ends: carry it on at its last velocity
+            ahead = np.concatenate([was[step:], was[-1:] + (was[-1] - was[-2])
+                                    * np.arange(1, step + 1)[:, None]])
+        f_new = self._world(new)
+        d = ahead[-3:] - f_new[-3:]  # (3, 139) offsets at the last three frames
+        self._inert = (d[2], d[2] - d[1], d[2] - 2 * d[1] + d[0])
+        self._inert[0][CONTACT] = self._inert[1][CONTACT] = self._inert[2][CONTACT] = 0.0
+        self._since = 0
+
+    def start(self, corners: np.ndarray, valid: np.ndarray, frame: WindowFrame,
+              slots: int | None = None, step: int = 1) -> np.ndarray | None:
         """Features (T, 139) in ``frame`` (the window's frame) of the library motion for a
-        window of world corners (T, K, 8, 3), valid (T, K); None when the library cannot serve
-        it (:meth:`MotionLibrary.match`)."""
+        window of world corners (T, K, 8, 3), valid (T, K), ``step`` frames on from the last
+        call; None when the library cannot serve it (:meth:`MotionLibrary.served`).
+        ``slots``: the puppet's box count. With it, a part missing for a while is matched as
+        missing (its slot left free) instead of the window moving to a smaller box count's
+        index, and a window longer than the library's (frames caught up on) is served by its
+        last ``window`` frames, the frames before them holding the first one's pose. (Serving
+        the stream's first, shorter windows as if the frames before had no boxes cost bench
+        streaming 0.9 cm MPJPE: matches on one or two sampled frames are poor.)"""
         lib, p = self.library, self._playing
-        keep_box = np.asarray(valid).all(axis=0)
-        k = int(keep_box.sum())
-        if len(corners) != lib.window:
+        t = len(corners)
+        if slots is not None and t > lib.window:
+            corners, valid = corners[-lib.window:], valid[-lib.window:]
+        k = lib.served(valid, slots)
+        if len(corners) != lib.window or k is None:
             self.reset()
             return None
-        on = self._plays_on(p, k)
-        if on and p.age + 1 < self.search_every:
-            p.last, p.age = p.last + 1, p.age + 1
-        elif (p is not None and p.k != k and self._plays_on(p)
-              and p.age + 1 < self.search_every):
+        on = self._plays_on(p, k, step)
+        lasts = self._plays_on(p, k, step + self.search_every)  # to its next search
+        due = not lasts or (p.age + step >= self.search_every
+                            and lib.entry_ending(p.last + step, k) is not None)
+        self._since += step
+        if on and not due:
+            p.last, p.age = p.last + step, p.age + step
+        elif (p is not None and p.k != k and self._plays_on(p, None, step)
+              and p.age + step < self.search_every):
             # a box went missing (or came back): the clip plays on until its next search is
             # due, rather than the stream jumping at once (longer, and the clip drifts off the
             # boxes: the search then places the clip for the boxes there are)
-            p.last, p.age = p.last + 1, p.age + 1
+            p.last, p.age = p.last + step, p.age + step
         else:
             local = frame.corners_to_window(corners, valid)
-            found = lib.match(local, valid)
+            found = lib.match(local, valid, slots=slots,
+                              ahead=step + self.search_every)
             self.searches += 1
             if not found:
                 self.reset()
                 return None
             entry, turned, cost = found[0]
-            q = box_samples(local[:, keep_box][lib.window - 1 - lib.offsets].astype(np.float64))
-            cont = lib.entry_ending(p.last + 1, k) if on else None
-            if cont is not None and lib.entry_cost(cont, p.turned, q, k) <= self.keep * cost:
-                p.last, p.age = p.last + 1, 0  # the playing clip is still as good: play on
+            q, mask, _ = lib.query(local, valid, slots)
+            cont = lib.entry_ending(p.last + step, k) if lasts else None
+            if cont is not None and lib.entry_cost(cont, p.turned, q, k, mask) <= (
+                    self.keep * cost):
+                p.last, p.age = p.last + step, 0  # the playing clip is still as good: play on
             else:
-                last, turn, shift = lib.alignment(entry, turned, k, q)
-                if on:  # fade from the old clip, playing on, to the new one
-                    self._old, self._fading = p, 0
-                    self.switches += 1
-                p = self._playing = _Playing(last, k, turn, shift, frame, turned)
-        out = self._features(p, frame)
-        old = self._old
-        if old is not None and self._fading < self.fade and self._plays_on(old, k):
-            old.last += 1
-            self._fading += 1
-            w = self._fading / (self.fade + 1)  # weight of the new clip
-            out = w * out + (1 - w) * self._features(old, frame)
-        else:
-            self._old = None
+                last, turn, shift = lib.alignment(entry, turned, k, q, mask)
+                new = _Playing(last, k, turn, shift, frame, turned)
+                if p is not None:  # inertialization: the new clip from the old one's motion
+                    self._switch(p, new, step, on)
+                p = self._playing = new
+        out = p.frame.features_to_world(motion_features(*lib.frames(p.last, p.turn, p.shift)))
+        out = frame.features_to_window(out + self._offset(self._since, len(out)))
+        if t > lib.window:  # back to the window's own length
+            out = np.concatenate([np.repeat(out[:1], t - lib.window, axis=0), out])
         return out.astype(np.float32)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.streaming import seam_jerk
+from bench.streaming import capture_like, seam_jerk
 
 
 def _smooth(t: int) -> np.ndarray:
@@ -27,6 +27,24 @@ def test_no_stencil_fits_inside_short_hops() -> None:
     assert np.isfinite(seam) and np.isnan(within)
     seam, within = seam_jerk(_smooth(20), 4)
     assert np.isfinite(within)
+
+
+def test_capture_like_boxes_are_noisy_and_lose_parts_for_a_while() -> None:
+    """--box-noise moves each box rigidly by the given spread; --dropout hides every box but
+    the first for about that share of the frames, in runs of at least 5 frames."""
+    boxes = [np.zeros((400, 6, 8, 3), np.float32)]
+    noisy, valid = capture_like(boxes, 0.01, 0.3)
+    d = noisy[0] - boxes[0]
+    assert np.allclose(d, d[:, :, :1])  # every corner of a box moves together
+    assert 0.008 < d.std() < 0.012
+    v = valid[0]
+    assert v[:, 0].all() and all(0.3 <= (~v[:, k]).mean() < 0.45 for k in range(1, 6))
+    for k in range(1, 6):  # runs of missing frames are at least 5 long (unless at an end)
+        edges = np.flatnonzero(np.diff(np.r_[1, v[:, k].astype(int), 1]))
+        runs = edges[1::2] - edges[::2]
+        assert runs.min() >= 5
+    same, all_valid = capture_like(boxes, 0.0, 0.0)
+    assert same[0] is boxes[0] and all_valid[0].all()
 
 
 def test_root_drift_measures_the_start_and_the_end() -> None:

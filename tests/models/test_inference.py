@@ -12,7 +12,7 @@ from distill.export import example_inputs, export_model
 from models import geometry as g
 from models.denoiser import BoxMotionModel, DenoiserConfig
 from models.inference import ModelFileError, OnnxDenoiser, StreamingConfig, StreamingGenerator
-from models.motion_repr import MOTION_DIM, Normalizer
+from models.motion_repr import CONTACT, MOTION_DIM, Normalizer
 
 SMALL = DenoiserConfig(d_model=64, n_layers=2, n_heads=4, max_frames=48)
 
@@ -142,6 +142,25 @@ def test_causal_smoothing_keeps_constant_velocity_and_damps_a_spike(
     assert np.allclose(spike[0, 135:], (line * 2 + 1.0)[135:])  # contacts as generated
     off = StreamingGenerator(OnnxDenoiser(path), _normalizer(), StreamingConfig())
     assert off.cfg.smooth == 0.0
+
+
+def test_guidance_pull_eases_in_and_lets_go_without_a_kink() -> None:
+    """guide_smooth: a pull that jumps from 0 to 1 (a box appears) rises monotonically to it
+    with no overshoot and a third difference far below the jump's; with guide_smooth 0 the
+    pull passes as it is. Contacts are never pulled."""
+    def den(x_t, *_):  # noqa: ANN001, ANN002, ANN202
+        return np.zeros_like(x_t)
+
+    step = np.ones((40, MOTION_DIM), np.float32)
+    gen = StreamingGenerator(den, _normalizer(), StreamingConfig(guide_smooth=0.5))
+    first = gen._correction(np.zeros((1, MOTION_DIM), np.float32))
+    eased = np.concatenate([first, gen._correction(step)])[:, 0]  # (41,)
+    assert np.all(np.diff(eased) >= 0) and eased.max() <= 1.0 + 1e-9
+    assert eased[1] < 0.3 and eased[-1] > 0.99
+    assert np.abs(np.diff(eased, 3)).max() < 0.3  # the unfiltered jump's is 1
+    assert not gen._correction(step)[:, CONTACT].any()
+    raw = StreamingGenerator(den, _normalizer(), StreamingConfig())
+    assert np.allclose(raw._correction(step)[:, :CONTACT.start], 1.0)
 
 
 def test_context_windows_without_history() -> None:

@@ -17,9 +17,12 @@ from models.motion_library import (
     MOTION_ARRAYS,
     QUAT_BITS,
     LibraryFileError,
+    LibraryPlayer,
     MotionLibrary,
     box_samples,
     dequantize_quats,
+    inertial_offset,
+    motion_features,
     quantize_quats,
     turn_samples,
 )
@@ -84,6 +87,51 @@ def test_windows_it_cannot_serve_fall_back(library_arrays: dict[str, np.ndarray]
     valid[10, 2] = False  # a box missing in one frame is left out: 5 boxes, none served
     assert lib.start(boxes, valid) is None
     assert lib.start(boxes[:, :4], np.ones((40, 4), bool)) is not None  # any 4 boxes match
+
+
+@pytest.mark.parametrize("perm", [[0, 1, 2, 3, 4, 5], [4, 0, 5, 2, 1, 3]])
+def test_a_window_with_parts_missing_at_times_is_found_in_the_puppets_own_index(
+        library_arrays: dict[str, np.ndarray], perm: list[int]) -> None:
+    """6 boxes, one missing for the whole window and one for half of it: with the puppet's
+    box count (slots 6) the seen boxes are matched where seen, into the 6-box index, and the
+    window is found again and placed where it was; without it, 4 boxes valid throughout."""
+    lib = _library(library_arrays)
+    boxes, gt = _world_boxes(3, 70, 1.1, np.array([-1.0, 0.0, 2.0]))
+    boxes = boxes[:, perm]
+    valid = np.ones(boxes.shape[:2], bool)
+    valid[:, 2] = False
+    valid[:20, 4] = False
+    boxes[~valid] = 0.0  # a missing box's corners are never used
+    wf = WindowFrame.from_boxes(boxes, valid, heading=True)
+    local = wf.corners_to_window(boxes, valid)
+    assert lib.served(valid, slots=6) == 6 and lib.served(valid) == 4
+    q, mask, k = lib.query(local, valid, slots=6)
+    assert k == 6 and q.shape == (4, 5, 9) and mask.shape == (4, 5) and not mask.all()
+    found = lib.match(local, valid, slots=6)
+    entry, turned, _ = found[0]
+    last, turn, shift = lib.alignment(entry, turned, 6, q, mask)
+    pos = wf.points_to_world(features_to_positions(motion_features(
+        *lib.frames(last, turn, shift))))
+    assert np.abs(pos - gt).max() < 0.03
+    player = LibraryPlayer(lib)
+    feats = player.start(boxes, valid, wf, slots=6)
+    assert feats is not None and np.abs(wf.points_to_world(features_to_positions(feats))
+                                        - gt).max() < 0.03
+
+
+def test_a_switch_eases_in_from_where_the_stream_was_going() -> None:
+    """The inertialization offset starts at x0 with velocity v0 and acceleration a0 and is 0,
+    at rest, from t1 on; in between its jerk stays bounded (no kink)."""
+    x0, v0, a0 = np.array([0.3, -0.2]), np.array([0.02, 0.05]), np.array([0.001, -0.002])
+    t = np.arange(0.0, 15.0, 1e-3)
+    x = inertial_offset(x0, v0, a0, t, 10.0)
+    dt = 1e-3
+    assert np.allclose(x[0], x0)
+    assert np.allclose((x[1] - x[0]) / dt, v0, atol=1e-3)
+    assert np.allclose((x[2] - 2 * x[1] + x[0]) / dt**2, a0, atol=1e-2)
+    assert np.allclose(x[t >= 10.0], 0.0, atol=1e-9)
+    jerk = np.diff(x, 3, axis=0) / dt**3
+    assert np.abs(jerk).max() < 60 * np.abs(x0).max() / 10.0**3 * 3
 
 
 def test_turned_samples_are_the_turned_boxes() -> None:
@@ -169,7 +217,8 @@ def test_the_streamer_publishes_the_library_motion(
     for i, c in enumerate(boxes):
         out += gen.push(i, i, c, np.ones(6, bool))
     assert len(out) == 100 and gen.library_windows == 100 - 39
-    # a search every 5 windows, the matched clip playing on in between
+    # a search every 5 windows (on a frame a library window ends on), the clip playing on in
+    # between
     assert gen.player.searches == int(np.ceil((100 - 39) / 5))
     # each full window's last frame is the library's: library windows end every 5th frame, so
     # the clip played is up to 2 frames off the stream and placed by a fit to boxes a frame or
