@@ -565,11 +565,13 @@ class LibraryPlayer:
         index, and a window longer than the library's (frames caught up on) is served by its
         last ``window`` frames, the frames before them holding the first one's pose. (Serving
         the stream's first, shorter windows as if the frames before had no boxes cost bench
-        streaming 0.9 cm MPJPE: matches on one or two sampled frames are poor.)"""
+        streaming 0.9 cm MPJPE: matches on one or two sampled frames are poor; from the 30th
+        frame on, 5.7 against 5.8 cm, no gain.)"""
         lib, p = self.library, self._playing
         t = len(corners)
         if slots is not None and t > lib.window:
             corners, valid = corners[-lib.window:], valid[-lib.window:]
+
         k = lib.served(valid, slots)
         if len(corners) != lib.window or k is None:
             self.reset()
