@@ -290,7 +290,8 @@ def _plot(rows: list[dict], path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    labels = [f"h{r['history']}\nhop {r['hop']}" for r in rows]
+    labels = [f"h{r['history']} hop {r['hop']}\nsmooth {r['smooth']:g} pull "
+              f"{r.get('guide_smooth', 0):g}\n{r.get('library', 'off')}" for r in rows]
     x = np.arange(len(rows))
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     ax[0].bar(x - 0.2, [r["latency_ms"]["p50"] for r in rows], 0.4, label="p50")
