@@ -15,7 +15,11 @@ good). Per frame the pipeline calls :meth:`PartFitter.measure` for each part:
 
 :meth:`PartFitter.refit` makes a fresh box from this frame turned by the box symmetry closest
 to the old pose (orientation carries on): for a part that shows much more of itself than when
-its box was made, and for a lost part seen well again.
+its box was made, and for a lost part seen well again. With depth, a lost part whose tracks
+cannot find it (fewer anchored than Kabsch needs: tracks are anchored only while their part is
+measured) is found again by :meth:`PartFitter.relocate`: the surface lock started where its
+mask's surface is now, kept when the box fits that surface and its projection explains the
+mask.
 
 Monocular, a part whose outline is mostly its own (``outline_min_own`` of it not along another
 part or the image border) starts from the box that best explains its mask's outline
@@ -90,6 +94,7 @@ from models.geometry import (
     box_to_corners,
     invert_transform,
     make_transform,
+    pca_box,
     project_points,
     surface_box,
     transform_points,
@@ -133,6 +138,22 @@ class FitConfig:
     # stays where it was lost while the toy moves on: a head lost at 3 cm/frame was 0.15-0.2 m
     # from its box 2 frames later and never found again; teddy frames 75-89)
     max_jump_cap_m: float = 0.45  # ... up to this
+    # RGB-D: a lost part whose tracks cannot find it (too few anchored) is looked for by the
+    # surface lock started at its visible surface, in its last orientation and along the
+    # surface's principal axes (matched by length: the part may have turned while lost; the
+    # demo's arms and legs were lost for seconds in view), up to max_jump_m + jump_grow_m per
+    # missing frame from where it was lost; found when at least this share of its surface
+    # points lie on the box
+    relocate_share: float = 0.8
+    # ... and when its box, projected there, explains the mask: this share of the mask inside
+    # it, and this share of it on the object (any part's mask: a hidden share lies behind
+    # another part); a box locked in a wrong orientation (an arm's flat face fits turned by
+    # 40 deg) sticks out into the background
+    relocate_inside: float = 0.6
+    relocate_on_object: float = 0.85
+    relocate_visible: float = 0.5  # ... its mask at least this x its usual area (smaller: a
+    # leak or a sliver of another part's colour while it was hidden; of the locks on masks
+    # under half their usual area, 10 of 19 were 15-47 deg off)
     max_step_m: float = 0.05  # a pose moving its box further in one frame is rejected
     max_turn_deg: float = 25.0  # likewise a pose turning further in one frame
     outline_quality: float = 0.6  # pose quality for its box outline to guide segmentation
@@ -429,10 +450,8 @@ class PartFitter(PuppetModel):
         outlined = self._from_outline
         c_old = old.world_from_part @ np.append((old.lo + old.hi) / 2, 1.0)
         c_new = fresh.world_from_part @ np.append((fresh.lo + fresh.hi) / 2, 1.0)
-        jump = self.cfg.max_jump_m
-        if depth is None:  # it may have moved on while it was missing
-            gap = max(self.frame_no - self._seen.get(k, self.frame_no) - 1, 0)
-            jump = min(jump + self.cfg.jump_grow_m * gap, max(self.cfg.max_jump_cap_m, jump))
+        # monocular, it may have moved on while it was missing
+        jump = self.cfg.max_jump_m if depth is not None else self._max_jump(k)
         if np.linalg.norm(c_new[:3] - c_old[:3]) > jump:
             return False  # a wrong region: keep looking
         r_old = old.world_from_part[:3, :3]
@@ -448,6 +467,97 @@ class PartFitter(PuppetModel):
         self._pending.pop(k, None)
         self._outlined[k] = outlined
         return True
+
+    def missing_frames(self, k: int) -> int:
+        """Frames (processed) since part k was last measured, this one not counted."""
+        return max(self.frame_no - self._seen.get(k, self.frame_no) - 1, 0)
+
+    def _max_jump(self, k: int) -> float:
+        """How far from its box part k may be found again: ``max_jump_m``, plus ``jump_grow_m``
+        per frame it has been missing, up to ``max_jump_cap_m``."""
+        gap = self.missing_frames(k)
+        jump = self.cfg.max_jump_m
+        return min(jump + self.cfg.jump_grow_m * gap, max(self.cfg.max_jump_cap_m, jump))
+
+    def relocate(self, k: int, labels: np.ndarray, depth: np.ndarray) -> float | None:
+        """RGB-D: find lost part k again from this frame's surface (FitConfig.relocate_share):
+        its box, in its last orientation and along the principal axes of its mask's surface
+        points (its longest axis on their longest, ...), moved so that it stands
+        behind the centroid of its mask's surface points (by a half and a whole of its extent
+        along the ray), is locked onto them; the lock whose
+        box explains the view best is kept (``relocate_*``). Sets its pose and returns the
+        share of surface points on the box, or None (not found: too little of it shows, no lock
+        that explains the view, or further than it can have gone)."""
+        box = self.parts[k]
+        c = self.cfg.boxes
+        mask = labels == k + 1
+        usual = float(np.median(self._areas[k])) if self._areas[k] else 0.0
+        if np.count_nonzero(mask) < self.cfg.relocate_visible * usual:
+            return None
+        surface = surface_points(mask, depth, self.intr, self.world_from_camera,
+                                 c.max_surface, c.erode_px)
+        if len(surface) < 12:
+            return None
+        cam = self.world_from_camera[:3, 3]
+        centroid = surface.mean(axis=0)
+        ray = centroid - cam
+        ray /= max(float(np.linalg.norm(ray)), 1e-9)
+        r_old = box.world_from_part[:3, :3]
+        mid, half = (box.lo + box.hi) / 2, (box.hi - box.lo) / 2
+        # the surface's principal axes, matched to the box's by length (then by the last
+        # orientation): the box's longest along the surface's longest, ...
+        _, r_new, h_new = pca_box(surface)
+        h_new, h_old = np.maximum(h_new, 1e-3), np.maximum(half, 1e-3)
+        starts = [r_old, r_new @ min(_SYMMETRIES, key=lambda m: (
+            float(np.abs(np.log(h_old / np.abs(m.T @ h_new))).sum()),
+            -float(np.trace(r_old.T @ r_new @ m))))]
+        old_c = box.world_from_part @ np.append(mid, 1.0)
+        none = np.zeros((0, 3))
+        best: tuple[float, np.ndarray | None, float] = (-1.0, None, 0.0)
+        for r, behind in [(r, f * float(np.abs(r.T @ ray) @ half)) for r in starts
+                          for f in (0.5, 1.0)]:  # centre behind the seen faces: how far
+            # depends on how the box faces the camera (its support along the ray: face-on)
+            pose, share = box.refine_surface(make_transform(r, centroid + behind * ray - r @ mid),
+                                             surface, none, none, cam)
+            if pose is None or share < self.cfg.relocate_share:
+                continue
+            if np.linalg.norm((pose @ np.append(mid, 1.0) - old_c)[:3]) > self._max_jump(k):
+                continue
+            inside, on_object = self._explains(k, pose, labels)
+            if inside < self.cfg.relocate_inside or on_object < self.cfg.relocate_on_object:
+                continue
+            if share * on_object > best[0]:
+                best = (share * on_object, pose, share)
+        if best[1] is None:
+            return None
+        box.world_from_part = best[1]
+        self.structure[k].reset()
+        self._pending.pop(k, None)
+        self._seen[k] = self.frame_no
+        return best[2]
+
+    def _explains(self, k: int, pose: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
+        """Part k's box at pose (world_from_part) projected into labels (H, W): (share of its
+        mask inside the projection, share of the projection on the object (labels > 0))."""
+        box = self.parts[k]
+        corners = box_to_corners((box.lo + box.hi) / 2, np.eye(3), box.half)
+        cam = transform_points(invert_transform(self.world_from_camera) @ pose, corners)
+        if np.any(cam[:, 2] < 0.05):
+            return 0.0, 0.0
+        hull = cv2.convexHull(project_points(self.intr.matrix, cam).astype(np.float32))
+        x, y, w, h = cv2.boundingRect(hull)
+        x0, y0 = max(x, 0), max(y, 0)
+        x1, y1 = min(x + w, labels.shape[1]), min(y + h, labels.shape[0])
+        if x1 <= x0 or y1 <= y0:
+            return 0.0, 0.0
+        poly = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        cv2.fillConvexPoly(poly, np.round(hull.reshape(-1, 2) - (x0, y0)).astype(np.int32), 1)
+        sub = labels[y0:y1, x0:x1]
+        n_poly = max(int(np.count_nonzero(poly)), 1)
+        own = int(self._stats[0][k]) if self._stats is not None else int(
+            np.count_nonzero(labels == k + 1))
+        inside = np.count_nonzero((sub == k + 1) & (poly > 0)) / max(own, 1)
+        return float(inside), float(np.count_nonzero((sub > 0) & (poly > 0)) / n_poly)
 
     def shows_more(self, k: int, labels: np.ndarray) -> bool:
         """Part k now shows ``regrow`` x the area its box was made from (it was partly hidden)."""

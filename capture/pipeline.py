@@ -240,18 +240,30 @@ class CapturePipeline:
                 fitter.anchor(k, self.tracker, depth)
                 continue
             fitter.anchor(k, self.tracker, depth, only_missing=True)
-        for k in self.tracker.parts_to_resample():
+        lost_tracks = self.tracker.parts_to_resample()
+        todo = self._to_resample(meas, depth is not None)
+        # one relocation a frame (each costs 2-7 ms), the lost parts in turn
+        lost = [k for k in todo if meas[k] is None and fitter.parts[k] is not None]
+        turn = lost[fitter.frame_no % len(lost)] if lost and depth is not None else None
+        for k in todo:
             if fitter.parts[k] is None:
                 continue
             if not (labels == k + 1).any():
                 self.tracker.remove_parts([k])
                 self.tracker.initial[k] = 0
                 continue
-            # lost, and neither its tracks nor the surface lock found it: a fresh box, but
-            # only from a good view (a box made from a sliver has a wrong orientation)
-            if meas[k] is None and not (fitter.well_visible(k, labels) and fitter.refit(
-                    k, labels, depth, keep_extent=True)):
-                continue
+            # lost, and neither its tracks nor the surface lock found it: with depth, the lock
+            # from where its surface is now (FitConfig.relocate_share); else (70 % of its
+            # tracks lost) a fresh box, but only from a good view (a box made from a sliver
+            # has a wrong orientation)
+            if meas[k] is None:
+                share = fitter.relocate(k, labels, depth) if k == turn else None
+                if share is not None:  # its surface placed it: measured this frame
+                    meas[k] = Measurement(fitter.parts[k].world_from_part,
+                                          min(share, fitter.cfg.low_quality))
+                elif not (k in lost_tracks and fitter.well_visible(k, labels)
+                          and fitter.refit(k, labels, depth, keep_extent=True)):
+                    continue
             n = self.tracker.sample(img, labels, [k])[k]
             fitter.anchor(k, self.tracker, depth)
             if n:
@@ -265,6 +277,23 @@ class CapturePipeline:
         ms["total"] = (time.perf_counter() - t_start) * 1e3
         result.stage_ms = ms
         return result
+
+    def _to_resample(self, meas: list[Measurement | None], depth: bool) -> list[int]:
+        """Parts whose tracks start over this frame: those that lost 70 % of them, and, with
+        depth, a lost part (not measured) left with fewer anchored tracks than Kabsch needs --
+        tracks are anchored only while their part is measured, so such a part had no way back
+        while most of its tracks lived on (the demo's arms and legs: 4-7 of their 8 tracks
+        alive, 0-1 anchored, lost for seconds while in full view)."""
+        out = self.tracker.parts_to_resample()
+        if not depth:
+            return out
+        tr = self.tracker
+        anchored = np.bincount(tr.part[np.isfinite(tr.anchor[:, 0])],
+                               minlength=len(self.parts))
+        need = self.fitter.cfg.boxes.min_points_3d
+        out += [k for k, box in enumerate(self.parts) if box is not None and meas[k] is None
+                and anchored[k] < need and k not in out]
+        return sorted(out)
 
     def _emit(self, frame: CapturedFrame, labels: np.ndarray, meas: list[Measurement | None],
               events: list[CaptureEvent], ms: dict[str, float]) -> CaptureResult:
