@@ -166,11 +166,14 @@ def masked_costs(fine: np.ndarray, fine_sq: np.ndarray, query: np.ndarray, mask:
     entries; query (B, F * 9) and mask (B, F) (1 where seen) of the query's boxes ->
     (N, K, B)."""
     n, k, d = fine.shape
-    md = np.repeat(mask.astype(np.float32), d // mask.shape[1], axis=1)  # (B, F * 9)
+    m = mask.astype(np.float32)
+    md = np.repeat(m, d // mask.shape[1], axis=1)  # (B, F * 9)
     qm = (query * md).astype(np.float32)
-    cross = (fine.reshape(n * k, d) @ qm.T).reshape(n, k, -1)  # (N, K, B)
-    return ((qm * query).sum(1)[None, None] - 2.0 * cross
-            + fine_sq @ mask.T.astype(np.float32))
+    out = fine.reshape(n * k, d) @ qm.T  # (N * K, B); 2-D products: BLAS, no batch loop
+    out *= -2.0
+    out += fine_sq.reshape(n * k, -1) @ m.T
+    out += (qm * query).sum(1)[None]
+    return out.reshape(n, k, -1)
 
 
 def best_injection(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -330,6 +333,11 @@ class MotionLibrary:
         idx = self._index_of(k)
         flip = turn_samples(q, np.zeros(3), np.full(len(q), np.pi))  # the other facing
         found: list[tuple[int, bool, float]] = []
+        both = None
+        if mask is not None:  # both facings in one pass over the index (memory bound)
+            b = len(mask[0])
+            qf2 = np.concatenate([describe(q)[1], describe(flip)[1]]).astype(np.float32)
+            both = masked_costs(idx.fine, idx.fine_sq, qf2, np.concatenate([mask.T, mask.T]))
         for turned, qs_ in ((False, q), (True, flip)):
             qc, qf = describe(qs_)
             if mask is None:
@@ -342,8 +350,11 @@ class MotionLibrary:
                         ).sum(-1)  # (n, K, K)
                 a = assignment_cost(cost)
             else:
-                cost = masked_costs(idx.fine, idx.fine_sq, qf.astype(np.float32), mask.T)
-                bound = cost.min(axis=1).sum(axis=1)  # (E,) each box to its nearest slot
+                cost = both[:, :, b:] if turned else both[:, :, :b]  # (E, K, B)
+                nearest = cost[:, 0].copy()  # (E, B) each box to its nearest slot (a loop of
+                for j in range(1, k):  # K minimums: 8x faster than min over the strided axis)
+                    np.minimum(nearest, cost[:, j], out=nearest)
+                bound = nearest.sum(axis=1)  # (E,)
                 bound[idx.ahead < ahead] = np.inf
                 cand = np.argpartition(bound, min(TOP, len(bound) - 1))[:TOP]
                 cand = cand[np.isfinite(bound[cand])]
