@@ -196,6 +196,8 @@ class _Index:
     yaw: np.ndarray  # (E,) window heading
     fine_sq: np.ndarray  # (E, K, F) squared norm of each box's descriptor per sampled frame
     ahead: np.ndarray  # (E,) frames its clip goes on for after the entry's last frame
+    centres: np.ndarray  # (K, E, F * 3) the box centres of ``fine``, slot-major (contiguous)
+    centres_sq: np.ndarray  # (K, E, F) their squared norms per sampled frame
 
 
 def motion_path(index_path: str | Path) -> Path:
@@ -274,8 +276,11 @@ class MotionLibrary:
         fine = fine.astype(np.float32)
         fine_sq = (fine.reshape(len(fine), k, -1, 9) ** 2).sum(-1)  # (E, K, F)
         ends = self.clip_start[np.searchsorted(self.clip_start, last, side="right")]
+        centres = np.ascontiguousarray(
+            fine.reshape(len(fine), k, -1, 9)[..., :3].reshape(len(fine), k, -1).swapaxes(0, 1))
         return _Index(coarse, (coarse**2).sum(1), fine, last, shift, yaw, fine_sq,
-                      ends - 1 - last)
+                      ends - 1 - last, centres,
+                      (centres.reshape(k, len(fine), -1, 3) ** 2).sum(-1))
 
     def served(self, valid: np.ndarray, slots: int | None = None) -> int | None:
         """The box count of the index that serves a window's valid (T, K): the number of
@@ -333,11 +338,16 @@ class MotionLibrary:
         idx = self._index_of(k)
         flip = turn_samples(q, np.zeros(3), np.full(len(q), np.pi))  # the other facing
         found: list[tuple[int, bool, float]] = []
-        both = None
-        if mask is not None:  # both facings in one pass over the index (memory bound)
+        if mask is not None:  # a first bound from the box centres alone, both facings at once
             b = len(mask[0])
             qf2 = np.concatenate([describe(q)[1], describe(flip)[1]]).astype(np.float32)
-            both = masked_costs(idx.fine, idx.fine_sq, qf2, np.concatenate([mask.T, mask.T]))
+            qc2 = qf2.reshape(2 * b, -1, 9)[:, :, :3].reshape(2 * b, -1)  # (2B, F * 3)
+            m2 = np.concatenate([mask.T, mask.T])  # (2B, F)
+            near = None  # (E, 2B) each query box to its nearest slot, centres only
+            for j in range(k):
+                cj = masked_costs(idx.centres[j][:, None], idx.centres_sq[j][:, None], qc2,
+                                  m2)[:, 0]
+                near = cj if near is None else np.minimum(near, cj, out=near)
         for turned, qs_ in ((False, q), (True, flip)):
             qc, qf = describe(qs_)
             if mask is None:
@@ -350,15 +360,18 @@ class MotionLibrary:
                         ).sum(-1)  # (n, K, K)
                 a = assignment_cost(cost)
             else:
-                cost = both[:, :, b:] if turned else both[:, :, :b]  # (E, K, B)
-                nearest = cost[:, 0].copy()  # (E, B) each box to its nearest slot (a loop of
-                for j in range(1, k):  # K minimums: 8x faster than min over the strided axis)
-                    np.minimum(nearest, cost[:, j], out=nearest)
-                bound = nearest.sum(axis=1)  # (E,)
+                # lower bounds (a part of the cost, each box to its nearest slot): the centres'
+                # over the index, keep 4 x TOP; the full cost's over those, keep TOP; then the
+                # exact one-to-one map
+                bound = near[:, b:].sum(axis=1) if turned else near[:, :b].sum(axis=1)
                 bound[idx.ahead < ahead] = np.inf
-                cand = np.argpartition(bound, min(TOP, len(bound) - 1))[:TOP]
+                cand = np.argpartition(bound, min(4 * TOP, len(bound) - 1))[:4 * TOP]
                 cand = cand[np.isfinite(bound[cand])]
-                a = best_injection(cost[cand])[0]
+                cost = masked_costs(idx.fine[cand], idx.fine_sq[cand], qf.astype(np.float32),
+                                    mask.T)  # (n, K, B)
+                keep = np.argsort(cost.min(axis=1).sum(axis=1))[:TOP]
+                cand, cost = cand[keep], cost[keep]
+                a = best_injection(cost)[0]
             found += [(int(cand[i]), turned, float(a[i])) for i in np.argsort(a)[:n]]
         return sorted(found, key=lambda f: f[2])[:n] or None
 
