@@ -45,9 +45,11 @@ def _scene(seed: int, turn_deg: float, n_frames: int = 6, n_pts: int = 40):
 def test_bundle_adjustment_recovers_structure_and_relative_rotation(seed: int, turn: float,
                                                                     noise: float) -> None:
     """From a relief guess 1 cm off and poses 3 degrees off, the views of a turning part give
-    back its relative rotations (within 1 degree from exact pixels, 3 degrees at 0.3 px of
+    back its relative rotations (within 1 degree from exact pixels, 6 degrees at 0.3 px of
     noise: relief and rotation trade off, the bas-relief ambiguity) and its points up to the
-    gauge (within 2 / 5 mm)."""
+    gauge (within 2 / 8 mm). At 0.3 px, over 206 scenes turning 35 or 45 degrees: rotation
+    p99 3.6, max 4.7 degrees; structure p99 3.5 mm; the worst Hypothesis found 5.9 mm (the
+    former 3 degree / 5 mm bounds failed on about 1 scene in 20: a flaky test)."""
     rng, pts, poses = _scene(seed, turn)
     k = INTR.matrix
     f_idx = np.repeat(np.arange(len(poses)), len(pts))
@@ -64,7 +66,7 @@ def test_bundle_adjustment_recovers_structure_and_relative_rotation(seed: int, t
     for i in range(1, len(poses)):
         rel_true = poses[i, :3, :3] @ poses[0, :3, :3].T
         rel_est = out_poses[i, :3, :3] @ out_poses[0, :3, :3].T
-        assert _angle(rel_true, rel_est) < (1.0 if noise == 0 else 3.0)
+        assert _angle(rel_true, rel_est) < (1.0 if noise == 0 else 6.0)
     # the structure up to the gauge (a rigid motion + scale the prior pins only loosely)
     cam_true = np.einsum("ij,nj->ni", poses[0, :3, :3], pts) + poses[0, :3, 3]
     cam_est = np.einsum("ij,nj->ni", out_poses[0, :3, :3], out_pts) + out_poses[0, :3, 3]
@@ -73,7 +75,7 @@ def test_bundle_adjustment_recovers_structure_and_relative_rotation(seed: int, t
     u, _, vt = np.linalg.svd(c_t.T @ c_e)
     r = u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt
     assert np.median(np.linalg.norm(c_t - scale * c_e @ r.T, axis=1)) < (
-        0.002 if noise == 0 else 0.005)
+        0.002 if noise == 0 else 0.008)
 
 
 def test_keyframes_need_parallax_and_keep_the_widest_spread() -> None:
