@@ -31,7 +31,8 @@ from models.diffusion import sample_consistency, sample_ddim, sample_from
 from models.footlock import FootLock
 from models.geometry import matrix_to_quat
 from models.guidance import GuidanceConfig, guide_motion
-from models.motion_library import LibraryFileError, LibraryPlayer, MotionLibrary
+from models.library_player import LibraryPlayer
+from models.motion_library import LibraryFileError, MotionLibrary
 from models.motion_repr import (
     CONTACT,
     MOTION_DIM,

@@ -13,15 +13,14 @@ from distill.proxy_boxes import fit_boxes
 from models import geometry as g
 from models.diffusion import sample_from
 from models.inference import ModelFileError, StreamingConfig, StreamingGenerator
+from models.library_player import LibraryPlayer
 from models.motion_library import (
     MOTION_ARRAYS,
     QUAT_BITS,
     LibraryFileError,
-    LibraryPlayer,
     MotionLibrary,
     box_samples,
     dequantize_quats,
-    inertial_offset,
     motion_features,
     quantize_quats,
     turn_samples,
@@ -117,21 +116,6 @@ def test_a_window_with_parts_missing_at_times_is_found_in_the_puppets_own_index(
     feats = player.start(boxes, valid, wf, slots=6)
     assert feats is not None and np.abs(wf.points_to_world(features_to_positions(feats))
                                         - gt).max() < 0.03
-
-
-def test_a_switch_eases_in_from_where_the_stream_was_going() -> None:
-    """The inertialization offset starts at x0 with velocity v0 and acceleration a0 and is 0,
-    at rest, from t1 on; in between its jerk stays bounded (no kink)."""
-    x0, v0, a0 = np.array([0.3, -0.2]), np.array([0.02, 0.05]), np.array([0.001, -0.002])
-    t = np.arange(0.0, 15.0, 1e-3)
-    x = inertial_offset(x0, v0, a0, t, 10.0)
-    dt = 1e-3
-    assert np.allclose(x[0], x0)
-    assert np.allclose((x[1] - x[0]) / dt, v0, atol=1e-3)
-    assert np.allclose((x[2] - 2 * x[1] + x[0]) / dt**2, a0, atol=1e-2)
-    assert np.allclose(x[t >= 10.0], 0.0, atol=1e-9)
-    jerk = np.diff(x, 3, axis=0) / dt**3
-    assert np.abs(jerk).max() < 60 * np.abs(x0).max() / 10.0**3 * 3
 
 
 def test_turned_samples_are_the_turned_boxes() -> None:
