@@ -112,6 +112,41 @@ def render_board_view(intr: CameraIntrinsics, camera_from_board: np.ndarray, boa
     return cv2.cvtColor(grey.round().astype(np.uint8), cv2.COLOR_GRAY2BGR)
 
 
+def quad_rows(quad: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of the ROI, the column interval [lo, hi) of pixel centres inside the convex
+    quad (4, 2), edges included on the top-left side only (faces sharing an edge do not both
+    claim it), with the same float64 edge values as the per-pixel edge-function test it
+    replaced (kept as the oracle in tests/capture/test_synthetic_fast_draw.py). Each edge
+    function is monotone along a row, so an edge bounds the row to a prefix or a suffix,
+    found with ``searchsorted``. u: (w,) float32 column coordinates of the ROI, v: (h,) rows.
+    Returns lo, hi (h,) int64 indices into u (hi <= lo: the row is empty)."""
+    q = quad.astype(np.float64)
+    x, y = q[:, 0].tolist(), q[:, 1].tolist()
+    area2 = sum(x[i] * y[(i + 1) % 4] - x[(i + 1) % 4] * y[i] for i in range(4))
+    sgn = 1.0 if area2 > 0 else -1.0
+    # the original: e = roll(q, -1) - q, then (ex, ey) = e * sgn, all in float64
+    ex = [(x[(i + 1) % 4] - x[i]) * sgn for i in range(4)]
+    ey = [(y[(i + 1) % 4] - y[i]) * sgn for i in range(4)]
+    # f = ex * (v - qy) - ey * (u - qx) = a[row] - b[col]; f >= 0 <=> a >= b (IEEE), so each
+    # edge bounds a row to a prefix (b non-decreasing along u: ey > 0) or a suffix (ey < 0:
+    # search -b, exact negation); ey == 0: the whole row or none of it. All 4 edges at once.
+    a = np.array(ex)[:, None] * (v.astype(np.float64)[None, :] - q[:, 1:2])  # (4, h)
+    b = np.array(ey)[:, None] * (u.astype(np.float64)[None, :] - q[:, 0:1])  # (4, w)
+    lo = np.zeros(len(v), dtype=np.int64)
+    hi = np.full(len(v), len(u), dtype=np.int64)
+    for i in range(4):
+        top_left = (ey[i] < 0) or (ey[i] == 0 and ex[i] > 0)
+        if ey[i] > 0:
+            np.minimum(hi, np.searchsorted(b[i], a[i], side="right" if top_left else "left"),
+                       out=hi)
+        elif ey[i] < 0:
+            np.maximum(lo, np.searchsorted(-b[i], -a[i], side="left" if top_left else "right"),
+                       out=lo)
+        else:
+            hi[~((a[i] >= 0) if top_left else (a[i] > 0))] = 0
+    return lo, hi
+
+
 class BoxRenderer:
     """Draws textured boxes into colour/depth/label buffers with a z-test.
 
@@ -138,21 +173,46 @@ class BoxRenderer:
         self._img_rect = np.array([[-0.5, -0.5], [intr.width - 0.5, -0.5],
                                    [intr.width - 0.5, intr.height - 0.5],
                                    [-0.5, intr.height - 0.5]], dtype=np.float32)
+        self._cols = np.arange(intr.width, dtype=np.int64)
+        self.last_bbox = (0, 0, 0, 0)  # (x0, y0, x1, y1) the last draw may have written
+        self._labels_full: dict[int, np.ndarray] = {}  # label value -> (H, W) filled buffer
+
+    def _label_value(self, value: int, shape: tuple[int, int]) -> np.ndarray:
+        """A (h, w) uint8 view filled with ``value`` (one image-sized buffer per value)."""
+        full = self._labels_full.get(value)
+        if full is None:
+            full = np.full((self.intr.height, self.intr.width), value, dtype=np.uint8)
+            self._labels_full[value] = full
+        return full[: shape[0], : shape[1]]
 
     def draw(self, image: np.ndarray, depth: np.ndarray, labels: np.ndarray,
              camera_from_part: np.ndarray) -> np.ndarray:
         """Draw all parts in place. camera_from_part: (K, 4, 4). image (H, W, 3) uint8, depth
         (H, W) float32 (z-buffer, pre-filled with the background), labels (H, W) uint8 (part k
         -> k + 1). Returns (K,) float64 silhouette areas in pixels (front faces, clipped to the
-        image), as if each part were alone in the scene."""
+        image), as if each part were alone in the scene. ``last_bbox`` is then (x0, y0, x1, y1)
+        of the pixels it may have written (empty when x1 <= x0).
+
+        Per face: pixel centres inside the quad as one column interval per row
+        (:func:`quad_rows`), on the sub-box of rows and columns the quad covers; no
+        ``z > NEAR_M`` test when every corner is beyond 2 * NEAR_M (z inside the quad lies
+        between the corners' depths); colour, depth and labels written with ``cv2.copyTo``
+        under the mask (numpy's ``copyto(where=)`` with a broadcast 3-channel mask cost
+        ~100 us a face). At 1280x720 a frame's ~18 visible faces cover ~4,000 pixels each, so
+        numpy's per-call overhead was the cost: 10.2 -> 6.7 ms a frame (640x480: 6.8 -> 5.3),
+        the same pixels as the per-pixel edge test it replaced
+        (tests/capture/test_synthetic_fast_draw.py)."""
         k_parts = len(camera_from_part)
         silhouette = np.zeros(k_parts)
         h_img, w_img = depth.shape
+        bx0, by0, bx1, by1 = w_img, h_img, 0, 0
         for k in range(k_parts):
             corners = transform_points(camera_from_part[k], self.local_corners[k])  # (8, 3) cam
             if np.any(corners[:, 2] < NEAR_M):
                 continue
             uv = project_points(self.k_matrix, corners)  # (8, 2)
+            # inside the quad z lies between the corners' depths: z > NEAR_M needs no test
+            far = bool(corners[:, 2].min() > 2 * NEAR_M)
             rot = camera_from_part[k][:3, :3]
             for f, (a, s, idx) in enumerate(_FACES):
                 normal = rot[:, a] * s
@@ -168,46 +228,45 @@ class BoxRenderer:
                 y1 = min(int(np.ceil(quad[:, 1].max())) + 1, h_img)
                 if x1 <= x0 or y1 <= y0:
                     continue
+                lo, hi = quad_rows(quad, self._u[x0:x1], self._v[y0:y1])
+                rows = np.flatnonzero(hi > lo)
+                if len(rows) == 0:
+                    continue
+                # only the rows and columns the quad covers (a sub-box of the ROI)
+                ya, yb = y0 + int(rows[0]), y0 + int(rows[-1]) + 1
+                xa, xb = x0 + int(lo[rows].min()), x0 + int(hi[rows].max())
+                lo_r = lo[rows[0] : rows[-1] + 1] + (x0 - xa)
+                hi_r = hi[rows[0] : rows[-1] + 1] + (x0 - xa)
                 w, h = x1 - x0, y1 - y0
                 local = quad - np.array([x0, y0], dtype=np.float32)
                 tex = self.textures[k][f]
                 hom = cv2.getPerspectiveTransform(self._tex_quads[k][f], local)
                 warped = cv2.warpPerspective(tex, hom, (w, h), flags=cv2.INTER_LINEAR,
                                              borderMode=cv2.BORDER_REPLICATE)
-                inside = self._inside(quad, x0, x1, y0, y1)
-                # plane n.X = d  ->  1/Z = (n . K^-1 [u, v, 1]) / d, affine in (u, v)
+                warped = warped[ya - y0 : yb - y0, xa - x0 : xb - x0]
+                cols = self._cols[: xb - xa]
+                inside = (cols >= lo_r[:, None]) & (cols < hi_r[:, None])
                 coef = (normal @ self.k_inv) / float(normal @ p0)
-                inv_z = (coef[0] * self._u[None, x0:x1] + coef[1] * self._v[y0:y1, None]
+                inv_z = (coef[0] * self._u[None, xa:xb] + coef[1] * self._v[ya:yb, None]
                          + coef[2]).astype(np.float32)
                 with np.errstate(divide="ignore"):
                     z = 1.0 / inv_z
-                d_roi = depth[y0:y1, x0:x1]
-                sel = inside & (z < d_roi) & (z > NEAR_M)
+                d_roi = depth[ya:yb, xa:xb]
+                sel = np.less(z, d_roi)
+                sel &= inside
+                if not far:
+                    sel &= z > NEAR_M
+                mask = sel.view(np.uint8)
                 shade = AMBIENT + (1 - AMBIENT) * max(float(normal @ self.light_cam), 0.0)
                 warped = cv2.convertScaleAbs(warped, alpha=shade)
-                np.copyto(image[y0:y1, x0:x1], warped, where=sel[..., None])
-                np.copyto(d_roi, z, where=sel)
-                labels[y0:y1, x0:x1][sel] = k + 1
+                # masked copies in place into the views (cv2.copyTo: ~20x numpy's copyto where=)
+                cv2.copyTo(warped, mask, image[ya:yb, xa:xb])
+                cv2.copyTo(z, mask, d_roi)
+                cv2.copyTo(self._label_value(k + 1, mask.shape), mask, labels[ya:yb, xa:xb])
+                bx0, by0 = min(bx0, xa), min(by0, ya)
+                bx1, by1 = max(bx1, xb), max(by1, yb)
+        self.last_bbox = (bx0, by0, bx1, by1)
         return silhouette
-
-
-    def _inside(self, quad: np.ndarray, x0: int, x1: int, y0: int, y1: int) -> np.ndarray:
-        """(y1-y0, x1-x0) bool: pixel centres inside the convex quad (4, 2), edges included on
-        the top-left side only so that faces sharing an edge do not both claim it."""
-        u = self._u[None, x0:x1]
-        v = self._v[y0:y1, None]
-        q = quad.astype(np.float64)
-        e = np.roll(q, -1, axis=0) - q  # (4, 2) edge vectors
-        area2 = float(np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1]))
-        sgn = 1.0 if area2 > 0 else -1.0
-        out = np.ones((y1 - y0, x1 - x0), dtype=bool)
-        for i in range(4):
-            # cross(e_i, p - q_i) * sgn >= 0 means p is on the inner side of edge i
-            ex, ey = e[i] * sgn
-            f = ex * (v - q[i, 1]) - ey * (u - q[i, 0])
-            top_left = (ey < 0) or (ey == 0 and ex > 0)
-            out &= (f >= 0) if top_left else (f > 0)
-        return out
 
 
 def draw_hand(image: np.ndarray, depth: np.ndarray, labels: np.ndarray, skin: np.ndarray,

@@ -47,9 +47,8 @@ import numpy as np
 
 from capture.board import Checkerboard
 from capture.scene.puppet import DEFAULT_STAGE, ProceduralPuppet
-from capture.scene.render import LIGHT_WORLD, draw_hand, render_background
+from capture.scene.render import LIGHT_WORLD, BoxRenderer, draw_hand, render_background
 from capture.scene.textures import box_textures, skin_texture
-from capture.sources._box_draw import FastBoxRenderer
 from capture.sources.base import EndOfStream, FrameSource, Grab
 from capture.types import CameraIntrinsics, CapturedFrame, GroundTruth
 from models.geometry import box_to_corners, invert_transform, look_at
@@ -142,8 +141,7 @@ class SyntheticScene:
             self.intrinsics, self.world_from_camera, self.board)
         light_cam = self.camera_from_world[:3, :3] @ LIGHT_WORLD
         textures = [box_textures(seed, k, half[k]) for k in range(len(half))]
-        # BoxRenderer's pixels, cheaper per frame (1280x720: see capture/sources/_box_draw.py)
-        self._boxes = FastBoxRenderer(self.intrinsics, half, textures, light_cam)
+        self._boxes = BoxRenderer(self.intrinsics, half, textures, light_cam)
         h, w = self.intrinsics.height, self.intrinsics.width
         self._skin = skin_texture(seed, h, w) if occluder is not None else None
         self._noise: list[np.ndarray] = []
@@ -203,8 +201,7 @@ class SyntheticScene:
         camera_from_part = self.camera_from_world[None] @ world_from_part
         silhouette = self._boxes.draw(image, depth, labels, camera_from_part)
         k = self.num_parts
-        # labels are 0 outside what draw() wrote (a plain BoxRenderer: the whole image)
-        x0, y0, x1, y1 = getattr(self._boxes, "last_bbox", (0, 0) + labels.shape[::-1])
+        x0, y0, x1, y1 = self._boxes.last_bbox  # labels are 0 outside what draw() wrote
         counts = np.bincount(labels[y0:y1, x0:x1].ravel(), minlength=k + 1)[1 : k + 1]
         occ_mask = None
         visible = counts
