@@ -470,10 +470,9 @@ class MotionLibrary:
         found = self.match(corners, valid)
         if not found:
             return None
-        k = int(np.asarray(valid).all(axis=0).sum())
-        q = box_samples(np.asarray(corners, np.float64)[:, np.asarray(valid).all(axis=0)][
-            self.window - 1 - self.offsets])  # (F, K, 9)
+        q, _, k = self.query(corners, valid)  # (F, K, 9): every box valid throughout
         return motion_features(*self.frames(*self.alignment(found[0][0], found[0][1], k, q)))
+
 
 def motion_features(root: np.ndarray, rot: np.ndarray) -> np.ndarray:
     """Features (T, 139) of a library motion (contacts from its feet at 20 fps)."""
