@@ -14,8 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.motion_library import MotionLibrary, motion_features
-from models.motion_repr import CONTACT, WindowFrame
+from models.geometry import quat_to_matrix
+from models.motion_library import MotionLibrary, motion_features, recent_frame
+from models.motion_repr import CONTACT, WindowFrame, yaw_matrix
 
 # Player defaults, measured side by side (session 7) on bench streaming (6 val clips, smooth
 # 0.6, guide_smooth 0.5) and on a demo's box stream replayed (15 s, parts lost at times):
@@ -24,6 +25,10 @@ from models.motion_repr import CONTACT, WindowFrame
 # switches that ease in matter more to a user than 2 mm on clean boxes.
 KEEP = 2.0  # a search keeps the playing clip unless a match costs less than 1/KEEP of it
 FADE = 10  # frames over which a switch's offset decays (inertialization, 0.5 s at 20 fps)
+CANDIDATES = 8  # matches a search weighs when it keeps the facing (both facings, cheapest first)
+MAX_TURN = np.pi / 2  # a switch keeps the figure facing within this of where it faced
+FLIP_GAIN = 3.0  # unless a match facing elsewhere is this many times cheaper (1000: the same)
+MIN_FRAMES = 1  # a stream's first window the library serves (shorter: the denoiser)
 
 
 def inertial_offset(x0: np.ndarray, v0: np.ndarray, a0: np.ndarray, t: np.ndarray,
@@ -66,8 +71,9 @@ class LibraryPlayer:
     match each frame."""
 
     def __init__(self, library: MotionLibrary, search_every: int = 5, keep: float = KEEP,
-                 fade: int = FADE) -> None:
+                 fade: int = FADE, min_frames: int = MIN_FRAMES) -> None:
         self.library, self.search_every, self.keep, self.fade = library, search_every, keep, fade
+        self.min_frames = min_frames
         self.searches = self.switches = 0
         self._playing: _Playing | None = None
         # the last switch's offset (x0, v0, a0: (139,) world features) and frames since it
@@ -116,6 +122,51 @@ class LibraryPlayer:
         self._inert[0][CONTACT] = self._inert[1][CONTACT] = self._inert[2][CONTACT] = 0.0
         self._since = 0
 
+    def _yaw(self, p: _Playing, ahead: int = 0) -> float:
+        """World heading (radians) of the pelvis ``ahead`` frames after ``p``'s last frame:
+        the angle of its forward (+Z) axis on the ground."""
+        lib = self.library
+        r = p.frame.window_from_world.T @ p.turn @ quat_to_matrix(
+            lib.quat[p.last + ahead, 0].astype(np.float64))
+        return float(np.arctan2(r[0, 2], r[2, 2]))
+
+    def _pick(self, found: list[tuple[int, bool, float]], p: _Playing | None, k: int,
+              query: np.ndarray, mask: np.ndarray | None, frame: WindowFrame, ahead: int
+              ) -> tuple[_Playing, float]:
+        """The match to switch to, placed, and its cost: the cheapest of ``found`` whose
+        pelvis faces within ``MAX_TURN`` of where the playing clip's faces ``ahead`` frames on,
+        unless the cheapest of all (facing elsewhere) costs less than 1/FLIP_GAIN of it, or
+        none faces that way. (A heading is known up to pi: with a part missing, or noisy
+        boxes, the cheapest match may face the other way, and a switch to it spins the
+        figure round in half a second: bench streaming with capture-like boxes, seam jerk 129
+        -> 70, MPJPE 7.4 -> 7.1 cm; clean boxes unchanged.)"""
+        lib = self.library
+
+        def place(f: tuple[int, bool, float]) -> _Playing:
+            last, turn, shift = lib.alignment(f[0], f[1], k, query, mask)
+            return _Playing(last, k, turn, shift, frame, f[1])
+
+        best = place(found[0])
+        if p is None:
+            return best, found[0][2]
+        was = self._yaw(p, ahead)
+        for i, f in enumerate(found):
+            cand = best if i == 0 else place(f)
+            if abs(np.angle(np.exp(1j * (self._yaw(cand) - was)))) < MAX_TURN:
+                if i == 0 or found[0][2] * FLIP_GAIN > f[2]:
+                    return cand, f[2]
+                break
+        return best, found[0][2]
+
+    def _facing(self, p: _Playing, entry: int, frame: WindowFrame, recent: bool) -> bool:
+        """Whether the playing placement shows library entry ``entry`` (of ``p``'s box count;
+        the recent index's when ``recent``) turned by pi against a query in ``frame``: the
+        ``turned`` its continuation is costed with (a heading is known up to pi, so the
+        search's own flag goes stale as the window frames move on)."""
+        r = (frame.window_from_world @ p.frame.window_from_world.T @ p.turn
+             @ yaw_matrix(self.library.entry_yaw(entry, p.k, recent)))
+        return bool(abs(np.arctan2(r[0, 2], r[0, 0])) > np.pi / 2)
+
     def start(self, corners: np.ndarray, valid: np.ndarray, frame: WindowFrame,
               slots: int | None = None, step: int = 1) -> np.ndarray | None:
         """Features (T, 139) in ``frame`` (the window's frame) of the library motion for a
@@ -123,18 +174,21 @@ class LibraryPlayer:
         call; None when the library cannot serve it (:meth:`MotionLibrary.served`).
         ``slots``: the puppet's box count. With it, a part missing for a while is matched as
         missing (its slot left free) instead of the window moving to a smaller box count's
-        index, and a window longer than the library's (frames caught up on) is served by its
-        last ``window`` frames, the frames before them holding the first one's pose. (Serving
-        the stream's first, shorter windows as if the frames before had no boxes cost bench
-        streaming 0.9 cm MPJPE: matches on one or two sampled frames are poor; from the 30th
-        frame on, 5.7 against 5.8 cm, no gain.)"""
+        index, a window longer than the library's (frames caught up on) is served by its
+        last ``window`` frames, the frames before them holding the first one's pose, and a
+        stream's first windows, shorter than the library's, are matched by the library's
+        ``recent`` index (every sample back from their last frame, in the frame the boxes give
+        there: :func:`models.motion_library.recent_frame`) from ``min_frames`` frames on.
+        (Serving them from the full index, as if the frames before had no boxes, cost bench
+        streaming 0.9 cm MPJPE: its descriptors are in the frame of a library window's first
+        frame, which a short window does not have.)"""
         lib, p = self.library, self._playing
         t = len(corners)
         if slots is not None and t > lib.window:
             corners, valid = corners[-lib.window:], valid[-lib.window:]
-
+        short = len(corners) < lib.window
         k = lib.served(valid, slots)
-        if len(corners) != lib.window or k is None:
+        if k is None or (short and len(corners) < self.min_frames):
             self.reset()
             return None
         on = self._plays_on(p, k, step)
@@ -151,27 +205,29 @@ class LibraryPlayer:
             # boxes: the search then places the clip for the boxes there are)
             p.last, p.age = p.last + step, p.age + step
         else:
-            local = frame.corners_to_window(corners, valid)
-            found = lib.match(local, valid, slots=slots,
+            search = recent_frame(corners, valid) if short else frame
+            local = search.corners_to_window(corners, valid)
+            found = lib.match(local, valid, n=CANDIDATES, slots=slots,
                               ahead=step + self.search_every)
             self.searches += 1
             if not found:
                 self.reset()
                 return None
-            entry, turned, cost = found[0]
             q, mask, _ = lib.query(local, valid, slots)
+            new, cost = self._pick(found, p, k, q, mask, search, step if on else 0)
             cont = lib.entry_ending(p.last + step, k) if lasts else None
-            if cont is not None and lib.entry_cost(cont, p.turned, q, k, mask) <= (
+            if cont is not None and lib.entry_cost(
+                    cont, self._facing(p, cont, search, short), q, k, mask) <= (
                     self.keep * cost):
                 p.last, p.age = p.last + step, 0  # the playing clip is still as good: play on
             else:
-                last, turn, shift = lib.alignment(entry, turned, k, q, mask)
-                new = _Playing(last, k, turn, shift, frame, turned)
                 if p is not None:  # inertialization: the new clip from the old one's motion
                     self._switch(p, new, step, on)
                 p = self._playing = new
         out = p.frame.features_to_world(motion_features(*lib.frames(p.last, p.turn, p.shift)))
         out = frame.features_to_window(out + self._offset(self._since, len(out)))
-        if t > lib.window:  # back to the window's own length
+        if short:  # the window's own last frames
+            out = out[len(out) - len(corners):]
+        elif t > lib.window:  # back to the window's own length
             out = np.concatenate([np.repeat(out[:1], t - lib.window, axis=0), out])
         return out.astype(np.float32)

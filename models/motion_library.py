@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from models.geometry import quat_to_matrix
-from models.motion_repr import motion_to_features, yaw_matrix
+from models.motion_repr import WindowFrame, motion_to_features, yaw_matrix
 from models.skeleton import CANONICAL, NUM_JOINTS, foot_contacts
 
 _TRIU = np.triu_indices(3)
@@ -231,9 +231,14 @@ class MotionLibrary:
         self.quat = dequantize_quats(arrays["quat_delta"], arrays["quat_lo"],
                                      arrays["quat_hi"], self.clip_start)  # (F, 22, 4)
         self.offsets = np.arange(0, window, 2 * every)  # frames back from the last: 0, 10, ..
+        # a stream's first windows are shorter than ``window``: they are matched by every
+        # sample back from their last frame (0, 5, .., 35), described in the frame the boxes
+        # give at that last frame (``recent``: a short window's first frame is not where a
+        # library window's is, so the full index's descriptors would be in another frame)
+        self.recent_offsets = np.arange(0, window, every)
         self._raw = {int(n.split("_")[1]): (arrays[n], arrays[f"entries_{n.split('_')[1]}"])
                      for n in arrays if n.startswith("samples_")}
-        self._index: dict[int, _Index] = {}
+        self._index: dict[tuple[int, bool], _Index] = {}
 
     @staticmethod
     def load(path: str | Path) -> MotionLibrary:
@@ -256,24 +261,31 @@ class MotionLibrary:
         return tuple(sorted(self._raw))
 
     def prepare(self) -> None:
-        """Build every box count's index now (1-2 s for the shipped library) rather than on a
-        count's first window, where it would stall a live stream."""
+        """Build every box count's indexes now (a few seconds for the shipped library) rather
+        than on a count's first window, where it would stall a live stream."""
         for k in self._raw:
-            if k not in self._index:
-                self._index[k] = self._build(k)
+            for recent in (False, True):
+                self._index_of(k, recent)
 
-    def _build(self, k: int) -> _Index:
-        """Entries of ``k`` boxes described in their own window frames (built on first use)."""
+    def _build(self, k: int, recent: bool = False) -> _Index:
+        """Entries of ``k`` boxes described in their own window frames (built on first use);
+        ``recent``: sampled every ``every`` frames back from their last frame and described
+        in the frame their boxes give there (for windows shorter than ``window``)."""
         samples, entries = self._raw[k]
         last, last_sample = entries[:, 0].astype(np.int64), entries[:, 1].astype(np.int64)
-        idx = last_sample[:, None] - (self.offsets // self.every)[None]  # (E, F) samples
+        offsets = self.recent_offsets if recent else self.offsets
+        idx = last_sample[:, None] - (offsets // self.every)[None]  # (E, F) samples
         s = samples[idx].astype(np.float32)  # (E, F, K, 9) world
-        shift = np.stack([entries[:, 2], np.zeros(len(entries)), entries[:, 3]], 1)
-        yaw = entries[:, 4].astype(np.float64)
+        if recent:
+            shift, yaw = samples_frame(samples[last_sample].astype(np.float64))
+        else:
+            shift = np.stack([entries[:, 2], np.zeros(len(entries)), entries[:, 3]], 1)
+            yaw = entries[:, 4].astype(np.float64)
         s = turn_samples(s, shift[:, None].astype(np.float32),
                          np.repeat(yaw[:, None], s.shape[1], 1).astype(np.float32))
         coarse, fine = describe(s)
-        coarse = coarse.astype(np.float32)
+        # the recent index is searched with a mask only (no set descriptor): none kept
+        coarse = np.zeros((len(fine), 0), np.float32) if recent else coarse.astype(np.float32)
         fine = fine.astype(np.float32)
         fine_sq = (fine.reshape(len(fine), k, -1, 9) ** 2).sum(-1)  # (E, K, F)
         ends = self.clip_start[np.searchsorted(self.clip_start, last, side="right")]
@@ -288,8 +300,13 @@ class MotionLibrary:
         boxes valid throughout, or, when ``slots`` (the puppet's box count) is one the library
         serves and one of its boxes was seen at a sampled frame, ``slots`` itself (boxes missing
         at some sampled frames are matched where seen, into that index's slots: :meth:`query`);
-        None: not served."""
+        None: not served. A window shorter than ``window`` frames (a stream's first) is served
+        by the ``recent`` index (:meth:`query`), and only with ``slots``."""
         v = np.asarray(valid, bool)
+        if len(v) < self.window:
+            rows = v[[len(v) - 1 - o for o in self.recent_offsets if o < len(v)]]
+            return slots if (slots is not None and slots in self._raw
+                             and rows[:, :slots].any()) else None
         rows = v[self.window - 1 - self.offsets] if len(v) == self.window else v[:0]
         if slots is not None and slots in self._raw and rows[:, :slots].any():
             return slots
@@ -301,11 +318,21 @@ class MotionLibrary:
         """A window's sampled boxes (corners (T, K, 8, 3) in its window frame): (samples
         (F, B, 9), mask (F, B) of the sampled frames each box was seen in or None when every
         box was seen in all, the serving index's box count); None: not served
-        (:meth:`served`). With a mask, B <= that count: only boxes seen at least once."""
+        (:meth:`served`). With a mask, B <= that count: only boxes seen at least once. A
+        window shorter than ``window`` frames (corners in the frame :func:`recent_frame` gives)
+        is sampled at ``recent_offsets`` back from its last frame, always with a mask (offsets
+        before its first frame unseen)."""
         k = self.served(valid, slots)
         if k is None:
             return None
         v = np.asarray(valid, bool)
+        if len(v) < self.window:
+            back = np.minimum(self.recent_offsets, len(v) - 1)
+            rows = len(v) - 1 - back
+            m = v[rows][:, :k] & (self.recent_offsets < len(v))[:, None]  # (F, k)
+            seen = m.any(axis=0)
+            c = np.asarray(corners, np.float64)
+            return box_samples(c[rows][:, :k][:, seen]), m[:, seen], k
         rows = self.window - 1 - self.offsets
         c = np.asarray(corners, np.float64)
         if k == slots:
@@ -316,10 +343,10 @@ class MotionLibrary:
             return box_samples(c[rows][:, :slots][:, seen]), m[:, seen], k
         return box_samples(c[rows][:, v.all(axis=0)]), None, k
 
-    def _index_of(self, k: int) -> _Index:
-        if k not in self._index:
-            self._index[k] = self._build(k)
-        return self._index[k]
+    def _index_of(self, k: int, recent: bool = False) -> _Index:
+        if (k, recent) not in self._index:
+            self._index[k, recent] = self._build(k, recent)
+        return self._index[k, recent]
 
     def match(self, corners: np.ndarray, valid: np.ndarray, n: int = 1,
               slots: int | None = None, ahead: int = 0
@@ -336,7 +363,7 @@ class MotionLibrary:
         if qs is None:
             return None
         q, mask, k = qs
-        idx = self._index_of(k)
+        idx = self._index_of(k, len(corners) < self.window)
         flip = turn_samples(q, np.zeros(3), np.full(len(q), np.pi))  # the other facing
         found: list[tuple[int, bool, float]] = []
         if mask is not None:  # a first bound from the box centres alone, both facings at once
@@ -385,11 +412,11 @@ class MotionLibrary:
         the cheapest assignment: the window frames' anchor and heading come from one frame
         each, the fit uses every sampled frame (with ``mask`` (F, B): the query's B boxes
         only where seen, each mapped to its cheapest slot)."""
-        idx = self._index[k]
+        f = len(self.offsets) if query is None or mask is None else len(mask)
+        idx = self._index_of(k, f != len(self.offsets))  # a mask as long as recent_offsets
         turn = yaw_matrix(-idx.yaw[entry] + (np.pi if turned else 0.0))
         shift = idx.shift[entry]
         if query is not None:
-            f = len(self.offsets)
             ent = idx.fine[entry].reshape(k, f, 9)  # (K, F, 9) entry's own window frame
             if turned:  # the entry as seen from the query's other facing
                 ent = ent * np.array([-1.0, 1, -1, 1, -1, 1, 1, -1, 1])  # R_y(pi) on c, m
@@ -423,9 +450,14 @@ class MotionLibrary:
             shift = shift - turn.T @ t
         return int(idx.last[entry]), turn, shift
 
+    def entry_yaw(self, entry: int, k: int, recent: bool = False) -> float:
+        """The heading (radians) of entry ``entry``'s own window frame in the ``k``-box index
+        (the recent index's: at its last frame)."""
+        return float(self._index_of(k, recent).yaw[entry])
+
     def entry_ending(self, last: int, k: int) -> int | None:
         """The entry of the ``k``-box index that ends on library frame ``last``, if any."""
-        ends = self._index[k].last
+        ends = self._index_of(k).last
         i = int(np.searchsorted(ends, last))
         return i if i < len(ends) and ends[i] == last else None
 
@@ -438,10 +470,10 @@ class MotionLibrary:
             query = turn_samples(query, np.zeros(3), np.full(len(query), np.pi))
         qf = describe(query)[1].astype(np.float32)  # (B, F * 9)
         if mask is not None:
-            idx = self._index[k]
+            idx = self._index_of(k, len(mask) != len(self.offsets))
             return float(best_injection(masked_costs(
                 idx.fine[entry][None], idx.fine_sq[entry][None], qf, mask.T))[0][0])
-        cost = ((qf[:, None] - self._index[k].fine[entry][None]) ** 2).sum(-1)  # (K, K)
+        cost = ((qf[:, None] - self._index_of(k).fine[entry][None]) ** 2).sum(-1)  # (K, K)
         return float(assignment_cost(cost[None])[0])
 
     def same_clip(self, a: int, b: int) -> bool:
@@ -472,6 +504,29 @@ class MotionLibrary:
             return None
         q, _, k = self.query(corners, valid)  # (F, K, 9): every box valid throughout
         return motion_features(*self.frames(*self.alignment(found[0][0], found[0][1], k, q)))
+
+
+def samples_frame(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The window frames (shift (E, 3), yaw (E,)) that one frame's box samples (E, K, 9)
+    give, as :meth:`models.motion_repr.WindowFrame.from_boxes` gives them from the corners
+    (anchor: the mean x/z of the box centres; heading: the major axis of the x/z scatter of
+    every corner, each box's corners about its centre plus its centre about the mean)."""
+    c = s[..., [0, 2]]  # (E, K, 2)
+    a = c.mean(axis=1)  # (E, 2)
+    d = c - a[:, None]
+    cxx = (s[..., 3] + d[..., 0] ** 2).mean(1)  # moments: xx, xy, xz, yy, yz, zz
+    czz = (s[..., 8] + d[..., 1] ** 2).mean(1)
+    cxz = (s[..., 5] + d[..., 0] * d[..., 1]).mean(1)
+    yaw = np.where(np.abs(cxx - czz) + np.abs(cxz) < 1e-9, 0.0,
+                   -0.5 * np.arctan2(2.0 * cxz, cxx - czz))
+    return np.stack([a[:, 0], np.zeros(len(a)), a[:, 1]], 1), yaw
+
+
+def recent_frame(corners: np.ndarray, valid: np.ndarray) -> WindowFrame:
+    """The frame a window shorter than the library's is matched in (the ``recent`` index):
+    the one its boxes give at its last frame with a box. corners (T, K, 8, 3) world, valid
+    (T, K)."""
+    return WindowFrame.from_boxes(np.asarray(corners)[::-1], np.asarray(valid)[::-1], True)
 
 
 def motion_features(root: np.ndarray, rot: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from distill.proxy_boxes import fit_boxes
 from models import geometry as g
 from models.diffusion import sample_from
 from models.inference import ModelFileError, StreamingConfig, StreamingGenerator
-from models.library_player import LibraryPlayer
+from models.library_player import FADE, LibraryPlayer
 from models.motion_library import (
     MOTION_ARRAYS,
     QUAT_BITS,
@@ -23,6 +23,7 @@ from models.motion_library import (
     dequantize_quats,
     motion_features,
     quantize_quats,
+    recent_frame,
     turn_samples,
 )
 from models.motion_repr import MOTION_DIM, Normalizer, WindowFrame, features_to_positions
@@ -186,7 +187,8 @@ def _identity(x_t, t, history, hist_mask, text, keep, corners, valid):  # noqa: 
 def test_the_streamer_publishes_the_library_motion(
         library_arrays: dict[str, np.ndarray], mode: str) -> None:
     """play: the library motion itself; start at step 1 with a model that answers its input:
-    the same, plus step 1's noise."""
+    the same, plus step 1's noise. From the stream's first frame: its first, shorter windows
+    come from the library's recent index."""
     norm = Normalizer(np.zeros(MOTION_DIM, np.float32), np.ones(MOTION_DIM, np.float32))
     cfg = StreamingConfig(history=0, context=39, steps=1, guidance=False, library=mode,
                           library_t=1)
@@ -200,16 +202,68 @@ def test_the_streamer_publishes_the_library_motion(
     out = []
     for i, c in enumerate(boxes):
         out += gen.push(i, i, c, np.ones(6, bool))
-    assert len(out) == 100 and gen.library_windows == 100 - 39
+    assert len(out) == 100 and gen.library_windows == 100
     # a search every 5 windows (on a frame a library window ends on), the clip playing on in
     # between
-    assert gen.player.searches == int(np.ceil((100 - 39) / 5))
+    assert gen.player.searches == 100 // 5
     # each full window's last frame is the library's: library windows end every 5th frame, so
     # the clip played is up to 2 frames off the stream and placed by a fit to boxes a frame or
     # two off (this clip turns and walks fast: 2 cm a frame)
     last = np.array([o.positions for o in out])
-    offs = [min(np.abs(last[f] - gt[f + d]).max() for d in range(-2, 3)) for f in range(39, 98)]
+    # (the stream's first frames are the clip's first, which no library window ends on: they
+    # play other clips, and the switch at the first full window eases in over FADE frames)
+    offs = [min(np.abs(last[f] - gt[f + d]).max() for d in range(-2, 3))
+            for f in range(39 + FADE, 98)]
     assert max(offs) < 0.08 and np.mean(offs) < 0.05
+
+
+def test_a_stream_is_served_by_the_library_from_its_first_frame(
+        library_arrays: dict[str, np.ndarray]) -> None:
+    """A stream that starts inside a library clip plays that clip from its first frame: the
+    first, shorter windows are found by the recent index (sampled back from their last
+    frame), and the first full window plays on without a switch."""
+    norm = Normalizer(np.zeros(MOTION_DIM, np.float32), np.ones(MOTION_DIM, np.float32))
+    cfg = StreamingConfig(history=0, context=39, steps=1, guidance=False, library="play")
+    gen = StreamingGenerator(_identity, norm, cfg, scale=1.0, heading=True,
+                             library=_library(library_arrays))
+    root, loc = _clips()[2]
+    r = g.axis_angle_to_matrix(np.array([0.0, -2.2, 0.0]))
+    shift = np.array([-0.4, 0.0, 1.5])
+    pos = CANONICAL.fk(loc, root)[0]
+    gt = (pos @ r.T + shift)[45:95]  # (50, 22, 3): the stream starts at clip frame 45
+    boxes = fit_boxes(pos, "puppet")[45:95].astype(np.float64) @ r.T + shift
+    out = []
+    for i, c in enumerate(boxes):
+        out += gen.push(i, i, c, np.ones(6, bool))
+    assert len(out) == len(gt) and gen.library_windows == len(gt)
+    assert gen.player.switches == 0
+    last = np.array([o.positions for o in out])
+    offs = [min(np.abs(last[f] - gt[min(max(f + d, 0), len(gt) - 1)]).max()
+                for d in range(-2, 3)) for f in range(len(gt))]
+    assert max(offs) < 0.08 and np.mean(offs) < 0.05
+
+
+@pytest.mark.parametrize("t", [1, 8, 20, 39])
+def test_a_short_window_is_found_again_by_the_recent_index(
+        library_arrays: dict[str, np.ndarray], t: int) -> None:
+    """A window shorter than the library's (a stream's first) taken from a library clip,
+    turned, moved and with its boxes in another slot order, is found again, and placed, in
+    the frame its last frame's boxes give (:func:`recent_frame`)."""
+    lib = _library(library_arrays)
+    for clip, last, yaw in ((2, 65, 2.5), (3, 90, -1.0), (0, 60, 0.3)):
+        b, pos = _world_boxes(clip, last, yaw, np.array([0.3, 0.0, -0.7]))
+        c, v = b[-t:][:, [3, 1, 0, 5, 2, 4]], np.ones((t, 6), bool)
+        fr = recent_frame(c, v)
+        local = fr.corners_to_window(c, v)
+        entry, turned, cost = lib.match(local, v, slots=6)[0]
+        q, mask, k = lib.query(local, v, 6)
+        assert mask.shape == (len(lib.recent_offsets), 6) and mask[0].all()
+        assert mask.sum(0).tolist() == [len(range(0, t, lib.every))] * 6
+        found, turn, sh = lib.alignment(entry, turned, k, q, mask)
+        assert found == lib.clip_start[clip] + last and cost < 1e-3
+        placed = fr.points_to_world(CANONICAL.fk(*lib.frames(found, turn, sh)[::-1])[0])
+        assert np.abs(placed[-t:] - pos[-t:]).max() < 0.002
+    assert lib.served(np.ones((t, 6), bool)) is None  # without the puppet's box count
 
 
 def test_a_generator_folder_that_asks_for_a_missing_library_says_so(tmp_path: Path) -> None:
