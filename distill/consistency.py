@@ -39,7 +39,8 @@ DEFAULTS = dict(
     ema=0.95,  # target EMA rate (LCM: 0.95)
     lr=5e-5,  # LCM fine-tunes with a small rate; the student starts from the teacher
     batch=32,  # the teacher needs two passes per item: keeps a CPU step near a second
-    w_pos=1.0,  # FK anchor term weight
+    w_pos=1.0,  # FK anchor term weight (session 8: at 1.0 the student's 1-step windows are 20 %
+    # off the teacher's MPJPE after 30 min; a larger weight pulls it towards the clean window)
     sigma_data=0.5,
     timestep_scaling=10.0,
 )
@@ -57,6 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: all cores)")
     p.add_argument("--guidance-scale", type=float, default=DEFAULTS["guidance_scale"],
                    help="classifier-free guidance scale baked into the student")
+    p.add_argument("--w-pos", type=float, default=DEFAULTS["w_pos"],
+                   help="weight of the FK position term against the clean window (the anchor "
+                        "to real motion beside the consistency term)")
     p.add_argument("--seed", type=int, default=0, help="seed")
     p.add_argument("--ckpt-minutes", type=float, default=5.0, help="minutes between checkpoints")
     p.add_argument("--no-resume", action="store_true", help="ignore an existing checkpoint")
@@ -140,7 +144,8 @@ def run(args: argparse.Namespace) -> int:
                    ckpt.with_suffix(".tmp"))
         ckpt.with_suffix(".tmp").replace(ckpt)
 
-    log(f"[distill] guidance scale {w}, skip {k}, budget {args.minutes:.0f} min")
+    log(f"[distill] guidance scale {w}, skip {k}, position weight {args.w_pos}, budget "
+        f"{args.minutes:.0f} min")
     ema_loss = None
     while True:
         elapsed = time.time() - start
@@ -180,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
         cons = (((pred - tgt) ** 2).mean(-1) * m).sum() / m.sum()
         p_pred = features_to_positions_torch(pred * std + mean)
         pos = ((((p_pred - b["positions"]) ** 2).sum(-1).mean(-1)) * m).sum() / m.sum()
-        loss = cons + DEFAULTS["w_pos"] * pos
+        loss = cons + args.w_pos * pos
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(student.parameters(), 1.0)

@@ -52,7 +52,8 @@ from models.motion_repr import (
 )
 from models.skeleton import CANONICAL, REST_PELVIS_HEIGHT
 
-BOX_SETS = {1: "whole", 2: "upper_lower", 4: "banana", 6: "puppet"}
+BOX_SETS = {1: "whole", 2: "upper_lower", 3: "body_arms", 4: "banana", 5: "core_limbs",
+            6: "puppet"}
 KEYS = ("coverage", "center_dist_m", "mpjpe_m", "foot_skate", "foot_skate_gt", "jitter",
         "jitter_gt")
 

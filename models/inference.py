@@ -479,7 +479,11 @@ class StreamingGenerator:
         # a full window without history may start from the nearest library window, which
         # fixes the facing too; else both facings (one batch of two) when named left/right
         # parts can tell them apart and no history fixes the facing already (models.sides)
-        start = self.player.start(corners, valid, wf, self.slots or None, hop) if (
+        # (a puppet whose box count has no index of its own may be matched into a bigger one's:
+        # models.motion_library.INJECT)
+        slots = (self.library.serving(self.slots) or self.slots) if (
+            self.player is not None and self.slots) else None
+        start = self.player.start(corners, valid, wf, slots, hop) if (
             self.player is not None and not h) else None
         frames = [wf, wf.flipped()] if (start is None and self.heading and not h and has_sides(
             self.sides, valid)) else [wf]

@@ -50,6 +50,12 @@ _TRIU = np.triu_indices(3)
 W_MOMENT = 4.0  # weight of the corner second moments against the centres (m^2 vs m)
 TOP = 64  # entries the set descriptor keeps for the exact assignment
 MIN_SPREAD_M = 0.1  # rms ground-plane spread of box centres a placement may turn on
+#: Box counts without an index of their own matched into a bigger one's slots (one left free).
+#: Measured (session 8, dancingbox eval, 96 val windows, runtime settings): 5 boxes (head and
+#: torso in one, four limbs) in the 6-box index 3.9 cm MPJPE / 99.8 % coverage against the
+#: denoiser's 9.5 / 97.8; 3 boxes (body, two arms) in the 4-box index 16.5 / 90.7 against
+#: 9.8 / 95.2 -- a body box is like none of that index's boxes -- so 3 stays with the denoiser.
+INJECT = {5: 6}
 
 
 class LibraryFileError(ValueError):
@@ -496,14 +502,32 @@ class MotionLibrary:
         index, in its window frame (turned by pi when ``turned``)."""
         return self.frames(*self.alignment(entry, turned, k))
 
+    def serving(self, boxes: int) -> int | None:
+        """The index a puppet of ``boxes`` boxes is matched in: its own count's, or the one
+        :data:`INJECT` names (its boxes matched into that index's slots, the slot left over
+        free, as a part that is missing); None: not served."""
+        if boxes in self._raw:
+            return boxes
+        k = INJECT.get(boxes)
+        return k if k in self._raw else None
+
     def start(self, corners: np.ndarray, valid: np.ndarray) -> np.ndarray | None:
         """Features (T, 139) of the nearest library window in the query's window frame
-        (corners (T, K, 8, 3) in it), or None (see :meth:`match`)."""
-        found = self.match(corners, valid)
+        (corners (T, K, 8, 3) in it), or None (see :meth:`match`). K boxes that no index
+        serves are matched into the index :meth:`serving` gives."""
+        c, v = np.asarray(corners), np.asarray(valid, bool)
+        k = c.shape[1]
+        slots = None
+        if (s := self.serving(k)) is not None and s != k:
+            slots = s  # the boxes in that index's first slots, the others never seen
+            c = np.concatenate([c, np.zeros((len(c), s - k, 8, 3), c.dtype)], axis=1)
+            v = np.concatenate([v, np.zeros((len(v), s - k), bool)], axis=1)
+        found = self.match(c, v, slots=slots)
         if not found:
             return None
-        q, _, k = self.query(corners, valid)  # (F, K, 9): every box valid throughout
-        return motion_features(*self.frames(*self.alignment(found[0][0], found[0][1], k, q)))
+        q, mask, k = self.query(c, v, slots)
+        return motion_features(*self.frames(*self.alignment(found[0][0], found[0][1], k, q,
+                                                            mask)))
 
 
 def samples_frame(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

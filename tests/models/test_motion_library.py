@@ -87,6 +87,26 @@ def test_windows_it_cannot_serve_fall_back(library_arrays: dict[str, np.ndarray]
     valid[10, 2] = False  # a box missing in one frame is left out: 5 boxes, none served
     assert lib.start(boxes, valid) is None
     assert lib.start(boxes[:, :4], np.ones((40, 4), bool)) is not None  # any 4 boxes match
+    assert lib.serving(3) is None and lib.serving(7) is None and lib.serving(4) == 4
+
+
+@pytest.mark.parametrize("perm", [[0, 1, 2, 3, 4], [3, 0, 4, 2, 1]])
+def test_five_boxes_are_matched_into_the_six_box_index(
+        library_arrays: dict[str, np.ndarray], perm: list[int]) -> None:
+    """A 5-box puppet (head and torso one box, four limbs: no index of its own) is matched
+    into the 6-box index with a slot left free (INJECT), and finds its clip again."""
+    lib = _library(library_arrays)
+    assert lib.serving(5) == 6
+    boxes, gt = _world_boxes(3, 75, 1.1, np.array([-1.0, 0.0, 2.0]), grouping="core_limbs")
+    boxes = boxes[:, perm]
+    valid = np.ones(boxes.shape[:2], bool)
+    wf = WindowFrame.from_boxes(boxes, valid, heading=True)
+    feats = lib.start(wf.corners_to_window(boxes, valid), valid)
+    assert feats is not None
+    pos = wf.points_to_world(features_to_positions(feats))
+    # the head-and-torso box goes to the torso's slot: the clip is found and placed by the
+    # other boxes (the torso box is not quite where the head-and-torso box is)
+    assert np.linalg.norm(pos - gt, axis=-1).mean() < 0.01
 
 
 @pytest.mark.parametrize("perm", [[0, 1, 2, 3, 4, 5], [4, 0, 5, 2, 1, 3]])
