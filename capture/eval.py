@@ -17,7 +17,10 @@ and :class:`capture.pipeline.CapturePipeline` runs over the frames. Per row:
 * ``tracked_frac``: share of (frame, part) with a valid box among those where at least 25 % of
   the part's silhouette is visible (not hidden by the hand nor by other parts);
 * ``ms_per_frame``: median wall time of the whole chain per frame; ``stage_ms``: median per
-  stage.
+  stage;
+* ``per_part``: the same figures per part (``name``, ``mask_iou``, ``rot_err_deg``,
+  ``trans_err_cm``, ``tracked_frac``, and the sample counts ``iou_frames``, ``box_frames``,
+  ``counted_frames`` the row's means pool): which part fails (JSON only).
 
 * ``low_conf_frac``: share of the valid boxes whose pose rested on a guess only (monocular:
   the relief guess before the part turned enough for its structure, or its mask followed
@@ -168,6 +171,7 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
                                           use_depth=sc.depth == "rgbd",
                                           world_from_camera=nominal))
     gts, ious, stage, totals = {}, [], {}, []
+    part_iou: dict[int, list[float]] = {}  # per pipeline part j (prompt order)
     boxes = []
     low: dict[int, list[bool]] = {}  # frame id -> per pipeline part: pose rested on a guess
 
@@ -208,10 +212,14 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
             if truth.any():
                 est = res.labels == j + 1
                 ious.append(np.logical_and(est, truth).sum() / np.logical_or(est, truth).sum())
+                part_iou.setdefault(j, []).append(ious[-1])
         if res.boxes is not None:
             boxes.append(res.boxes)
     boxes += pipe.flush()
     rot, motion, trans, valid, counted, n_low = [], [], [], 0, 0, 0
+    part_rot: dict[int, list[float]] = {}
+    part_trans: dict[int, list[float]] = {}
+    part_seen: dict[int, list[bool]] = {}  # visible enough to count: was its box valid
     ref = boxes[0]
     g_ref = gts[ref.frame_id]
     for b in boxes:
@@ -220,6 +228,7 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
             if g.visible_px[k] >= 0.25 * max(int(g.silhouette_px[k]), 1):
                 counted += 1
                 valid += bool(b.valid[j])
+                part_seen.setdefault(j, []).append(bool(b.valid[j]))
             if not b.valid[j]:
                 continue
             flags = low.get(b.frame_id, [])
@@ -227,6 +236,8 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
             rot.append(box_rot_err_deg(b.corners[j], g.world_from_part[k], g.half_extents[k]))
             trans.append(100 * np.linalg.norm(b.world_from_box[j, :3, 3]
                                               - g.world_from_part[k, :3, 3]))
+            part_rot.setdefault(j, []).append(rot[-1])
+            part_trans.setdefault(j, []).append(trans[-1])
             if ref.valid[j]:
                 r_est = b.world_from_box[j, :3, :3] @ ref.world_from_box[j, :3, :3].T
                 r_gt = g.world_from_part[k, :3, :3] @ g_ref.world_from_part[k, :3, :3].T
@@ -244,7 +255,21 @@ def run_scenario(sc: Scenario, frames: int, segmenter: str | None = None,
         "ms_per_frame": float(np.median(totals)),
         "stage_ms": {k: float(np.median(v)) for k, v in stage.items()},
         "frames": frames, "live_rate": live_rate,
+        "per_part": [_part_row(prompts.parts[j].name, part_iou.get(j, []), part_rot.get(j, []),
+                               part_trans.get(j, []), part_seen.get(j, []))
+                     for j in range(len(order))],
     }
+
+
+def _part_row(name: str, iou: list[float], rot: list[float], trans: list[float],
+              seen: list[bool]) -> dict:
+    """One part's figures of a row (``per_part``); NaN where it has no sample."""
+    def mean(v: list) -> float:
+        return float(np.mean(v)) if v else float("nan")
+
+    return {"name": name, "mask_iou": mean(iou), "rot_err_deg": mean(rot),
+            "trans_err_cm": mean(trans), "tracked_frac": mean(seen),
+            "iou_frames": len(iou), "box_frames": len(rot), "counted_frames": len(seen)}
 
 
 def format_table(rows: list[dict]) -> str:
