@@ -54,7 +54,8 @@ OVERLOAD = {"fps": 60.0, "width": 1280, "height": 720}
 #: Seconds to wait for the first output before giving up (the clock starts at that output).
 STARTUP_TIMEOUT_S = 60.0
 #: Per-stage counters reported as drops.
-DROP_KEYS = ("dropped", "source_dropped", "dropped_stale", "rejected", "errors", "restarts")
+DROP_KEYS = ("dropped", "source_dropped", "source_limited", "dropped_stale", "rejected",
+             "errors", "restarts")
 
 
 def add_arguments(p: argparse.ArgumentParser, *, overload: bool = True) -> None:
@@ -223,7 +224,8 @@ def measure(args: argparse.Namespace, clock: Callable[[Any, dict[str, Any]], Non
                              model_dir=args.model_dir, depth=not args.no_depth,
                              window_delay=args.window_delay,
                              every_frame=args.track_every_frame,
-                             max_side=getattr(args, "track_max_side", None))
+                             max_side=getattr(args, "track_max_side", None),
+                             max_fps=getattr(args, "capture_max_fps", None))
     outputs = ["skeleton"] if why is None else ["boxes"]
     unavailable = {} if why is None else {"skeleton": why}
     watch: dict[str, Any] = {}
@@ -237,6 +239,7 @@ def measure(args: argparse.Namespace, clock: Callable[[Any, dict[str, Any]], Non
             lambda: {**sup.pids(), "supervisor": os.getpid()},
             lambda: {"input": sup.report.counter("capture", "sent"),
                      "source": sup.report.counter("capture", "captured")
+                     + sup.report.counter("capture", "source_skipped")
                      + sup.report.counter("capture", "source_dropped")},
             rss_every_s=rss_every_s).start()
         threading.Thread(target=clock, args=(sup, watch), name="bench-clock",

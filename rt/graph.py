@@ -11,7 +11,9 @@ generator's 20 fps grid, which a separate ``box`` stage did before: on a 2-core 
 process on the way to the skeleton is one more wake-up to wait for, and one more message hop.
 It skips the camera frames the grid does not need (two in three are processed at 30 fps in),
 and tracks frames whose long side is above 640 px downscaled to it (``--track-max-side``;
-clicks, tracks and masks stay in the camera's pixels).
+clicks, tracks and masks stay in the camera's pixels). The capture stage passes on at most
+30 frames a second (``--capture-max-fps``, :data:`CAPTURE_MAX_FPS`): of a faster camera the
+track stage would use no more frames, and the others would only cost conversion and copies.
 A ``--config`` that defines its own ``box`` stage gets the plain ``track`` kind instead.
 
 Sockets (ipc in a private run dir, or tcp on 127.0.0.1 with ``--transport tcp``): one PUB
@@ -81,6 +83,12 @@ def add_graph_arguments(p: argparse.ArgumentParser) -> None:
                    help="track camera frames whose long side is above PX downscaled to it "
                    "(default 640: a 1280x720 camera costs the track stage what a 640x480 one "
                    "does; 0: track the native frames)")
+    p.add_argument("--capture-max-fps", type=float, default=None, metavar="FPS",
+                   help=f"pass on at most FPS camera frames a second (default "
+                   f"{CAPTURE_MAX_FPS:g}: the track stage uses at most the frames its 20 fps "
+                   "box grid needs, and a faster camera's other frames would only cost "
+                   "conversion and copies; those left out are counted as source_limited; "
+                   "0: every frame)")
     from rt.web.launch import add_web_arguments
 
     add_web_arguments(p)  # --web [HOST:]PORT, --https [DIR]: the web preview (rt/web)
@@ -120,6 +128,11 @@ def publish_params(args: argparse.Namespace) -> dict[str, Any]:
 
 #: The generator's box rate: the grid the track stage resamples to.
 BOX_FPS = 20.0
+#: The capture stage's rate cap (param ``max_fps``, ``--capture-max-fps``): 1.5 x the box
+#: grid, so the track stage still picks the frame at or just after each grid instant (two in
+#: three) while a 60 fps camera's other frames are left out at the source. Measured at
+#: 1280x720 @ 60 (``bench latency --overload``): see bench/RESULTS.md.
+CAPTURE_MAX_FPS = 30.0
 #: CPU priority of the recorder (``nice``): below the stages on the way to the skeleton.
 RECORD_NICE = 5
 #: Seconds the recorder may spend at stop on what still waits in its inputs (the supervisor
@@ -131,7 +144,8 @@ def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
                     part_names: list[str], generator: bool, model_dir: str | None = None,
                     record: dict[str, Any] | None = None, bvh: str | None = None,
                     depth: bool = True, window_delay: int | None = None,
-                    every_frame: bool = False, max_side: int | None = None) -> list[StageConfig]:
+                    every_frame: bool = False, max_side: int | None = None,
+                    max_fps: float | None = None) -> list[StageConfig]:
     track: dict[str, Any] = {"camera": camera, "part_names": part_names, "use_depth": depth,
                              "fps": BOX_FPS, "skip": not every_frame}
     if window_delay is not None:
@@ -139,7 +153,9 @@ def standard_stages(source: dict[str, Any], *, camera: dict[str, Any] | None,
     if max_side is not None:  # rt.stages.track_stage.MAX_SIDE otherwise
         track["max_side"] = max_side
     stages = [
-        StageConfig("capture", "capture", {**source, "depth": depth, "realtime": True}),
+        StageConfig("capture", "capture", {
+            **source, "depth": depth, "realtime": True,
+            "max_fps": CAPTURE_MAX_FPS if max_fps is None else max_fps}),
         # the box stage's resampling runs in the track process (kind track_boxes), which
         # also skips the camera frames the 20 fps grid does not need (rt.stages.track_stage)
         StageConfig("track", "track_boxes", track),

@@ -161,7 +161,8 @@ def run(args: argparse.Namespace) -> int:
                              model_dir=args.model_dir, record=record, bvh=args.bvh,
                              depth=not args.no_depth, window_delay=args.window_delay,
                              every_frame=args.track_every_frame,
-                             max_side=getattr(args, "track_max_side", None))
+                             max_side=getattr(args, "track_max_side", None),
+                             max_fps=getattr(args, "capture_max_fps", None))
     unavailable = {} if why is None else {"skeleton": why}
     outputs = ["skeleton"] if why is None else ["boxes"]
     from rt.web.launch import WebError, web_from_args

@@ -6,6 +6,14 @@ None on timeout / when the source has ended or failed; ``close()`` stops the thr
 with a timeout and releases the backend. ``frames()`` is the non-threaded mode for offline
 work and evaluation: every frame in order, no pacing, no drops, deterministic.
 
+Rate cap (``max_fps``, threaded read-latest mode only): the reader delivers a frame only when
+it comes at least 0.8 / ``max_fps`` s after the last one it delivered (so a 60 fps camera
+capped at 30 delivers every other frame, and a 30 fps one with some jitter all of its frames);
+the others are counted in ``stats.limited`` and never reach the consumer, so no conversion,
+message or transport is spent on them. A source whose next frame can be left out without
+reading it (``_skip``: the synthetic scene, which then does not render it) skips it at its
+tick; the others (cameras, files) read it and drop it at once.
+
 Lossless threaded mode (``lossless=True``, e.g. a video file processed as fast as possible):
 the reader blocks until the consumer has taken each frame, so ``read_latest`` returns every
 frame in order (nothing is dropped) — "latest" then means "next".
@@ -65,10 +73,13 @@ class Grab:
 
 @dataclass
 class SourceStats:
-    """Counters of a source: frames read, dropped unread (read-latest mode), failed reads."""
+    """Counters of a source: frames read, dropped unread (read-latest mode), failed reads,
+    frames left out by the rate cap (``max_fps``; skipped unread or read and dropped)."""
 
     captured: int = 0
     dropped: int = 0
+    limited: int = 0
+    skipped: int = 0  # of ``limited``: left out without being read (``_skip``)
     failures: int = 0
     consecutive_failures: int = 0
 
@@ -80,7 +91,8 @@ class FrameSource(ABC):
     join_timeout_s: how long ``close`` waits for the reader thread; lossless: deliver every
     frame in order (the reader waits for the consumer) instead of read-latest; pace_fps: when
     set, the reader thread delivers at most this many frames per second (real-time replay of
-    files and synthetic scenes).
+    files and synthetic scenes); max_fps: the rate cap (module docstring; None or 0: off;
+    may be set after construction, before ``open``).
     """
 
     #: A device that can be unplugged and come back (a camera): worth reopening after a failure.
@@ -88,7 +100,7 @@ class FrameSource(ABC):
 
     def __init__(self, name: str, *, max_consecutive_failures: int = 30,
                  join_timeout_s: float = 2.0, lossless: bool = False,
-                 pace_fps: float | None = None) -> None:
+                 pace_fps: float | None = None, max_fps: float | None = None) -> None:
         if max_consecutive_failures < 1:
             raise ValueError("max_consecutive_failures must be >= 1")
         if pace_fps is not None and not pace_fps > 0:
@@ -98,6 +110,8 @@ class FrameSource(ABC):
         self.join_timeout_s = join_timeout_s
         self.lossless = lossless
         self.pace_fps = pace_fps
+        self.max_fps = max_fps
+        self._last_ns: int | None = None  # the last delivered frame's tick or capture time
         self.stats = SourceStats()
         self.error: str | None = None
         self._ended = threading.Event()
@@ -122,6 +136,11 @@ class FrameSource(ABC):
     @abstractmethod
     def _close_backend(self) -> None:
         """Release the device/file (called once)."""
+
+    def _skip(self) -> bool:
+        """Leave the next frame out without reading it (the rate cap); True when done. The
+        default cannot (the frame is read and dropped instead)."""
+        return False
 
     @property
     def intrinsics(self) -> CameraIntrinsics | None:
@@ -240,6 +259,13 @@ class FrameSource(ABC):
         self._slots.clear()
         self._close_on_exit = False
         self._next_id = 0
+        self._last_ns = None
+
+    def _limited(self, t_ns: int) -> bool:
+        """Would a frame at ``t_ns`` come too soon after the last delivered one (rate cap)?"""
+        if not self.max_fps or self.lossless or self._last_ns is None:
+            return False
+        return t_ns - self._last_ns < 0.8e9 / self.max_fps
 
     def _release(self) -> None:
         if self._backend_open:
@@ -287,10 +313,17 @@ class FrameSource(ABC):
         t0 = time.monotonic()
         try:
             while not self._stop.is_set():
+                tick = None  # a paced frame's due time (ns): what the rate cap compares
                 if self.pace_fps is not None:
                     due = t0 + self._next_id / self.pace_fps
                     if self._stop.wait(max(0.0, due - time.monotonic())):
                         break
+                    tick = round(due * 1e9)
+                    if self._limited(tick) and self._skip():
+                        self.stats.limited += 1
+                        self.stats.skipped += 1
+                        self._next_id += 1  # frame ids keep counting the source's frames
+                        continue
                 try:
                     frame = self._read_one()
                 except EndOfStream as end:
@@ -301,6 +334,11 @@ class FrameSource(ABC):
                         log.error("%s", self.error)
                         break
                     continue
+                t = frame.capture_ns if tick is None else tick
+                if self._limited(t):
+                    self.stats.limited += 1
+                    continue
+                self._last_ns = t
                 with self._cond:
                     if self.lossless:
                         while len(self._slots) >= 2 and not self._stop.is_set():

@@ -269,5 +269,13 @@ class SyntheticSource(FrameSource):
         self._index += 1
         return grab
 
+    def _skip(self) -> bool:
+        """The rate cap leaves frame ``_index`` out: not rendered (a camera's sensor costs the
+        host nothing for a frame nobody reads; rendering is this source's whole cost)."""
+        if self.n_frames is not None and self._index >= self.n_frames:
+            return False  # let _read end the stream
+        self._index += 1
+        return True
+
     def _close_backend(self) -> None:
         pass

@@ -3,23 +3,18 @@
 Params: the source map of :func:`rt.sources.build_source` (``source``, ``path``, ...), plus
 ``depth`` (send the source's depth when it has one; default true), ``realtime`` (pace
 files and the synthetic scene at their frame rate; default true in the live graph),
-``retry_s`` / ``retry_max_s`` (reconnect back-off of a camera, below) and ``stall_s``.
+``max_fps`` (the source's rate cap, below; 0 or absent: every frame), ``retry_s`` /
+``retry_max_s`` (reconnect back-off of a camera, below) and ``stall_s``.
 
-The source's reader thread keeps only the newest frame (read-latest); frames it dropped
-before this stage took them are reported as ``source_dropped``. ``capture_ns`` is the
-source's stamp, taken right after the read, and is never changed downstream. A restarted
-capture stage continues the frame numbering (its snapshot holds the next ``frame_id``), so
-frame ids stay unique within a run.
-
-A camera (a ``live`` source) that is missing at start, fails (its failure cap), or delivers
-nothing for ``stall_s`` (a hung driver) is closed and reopened with back-off: ``retry_s``
-doubling up to ``retry_max_s``, forever, while the stage keeps running (controls, reports).
-Each failure reason is logged when it changes and at most every :data:`LOG_EVERY_S`
-otherwise; counters ``source_retries`` (open attempts), ``source_reconnects`` (successful
-reopens) and ``source_down`` (1 while it is away); frame numbering continues after a
-reconnect. A finite source (file, folder) that cannot be opened or ends -- normally, or
-because the rest of the file is undecodable -- is not retried: the reason is logged once and
-the stage reports ``ended``.
+Rate cap (``max_fps``; the live graph's default is :data:`rt.graph.CAPTURE_MAX_FPS`, 30): a
+source faster than that (a 60 fps camera) delivers only the frames at least 0.8 / max_fps s
+apart (:class:`capture.sources.base.FrameSource`); the rest are counted as
+``source_limited`` (``source_skipped``: those of them never read, e.g. not rendered) and
+cost no conversion, no message and no transport. The track stage processes at most the
+frames its 20 fps box grid needs (two in three at 30 fps), so of a 60 fps stream four frames
+in six would reach it only to be dropped, while their conversion and copies take CPU from
+the stages on the way to the skeleton. The synthetic scene does not even render a frame the
+cap leaves out.
 """
 
 from __future__ import annotations
@@ -58,7 +53,8 @@ class CaptureWorker(Worker):
         self.delay = self.retry_s
         self.last_frame_t = 0.0
         self._said = ("", 0.0)  # (last failure reason logged, when)
-        self.totals = {"captured": 0, "source_dropped": 0, "source_failures": 0}
+        self.totals = {"captured": 0, "source_dropped": 0, "source_failures": 0,
+                       "source_limited": 0, "source_skipped": 0}
         self.stats = {"source_retries": 0, "source_reconnects": 0}
 
     # ------------------------------------------------------------------ lifecycle
@@ -79,8 +75,10 @@ class CaptureWorker(Worker):
         driver call keeps the old one, and releases it when the call returns)."""
         from rt.sources import build_source
 
-        return build_source(self.params, realtime=bool(self.params.get("realtime", True)),
-                            probe=False)
+        src = build_source(self.params, realtime=bool(self.params.get("realtime", True)),
+                           probe=False)
+        src.max_fps = float(self.params.get("max_fps") or 0.0) or None
+        return src
 
     def _open_source(self) -> bool:
         from capture.sources.base import SourceError
@@ -132,7 +130,8 @@ class CaptureWorker(Worker):
         """A live source that was delivering stopped: drop it and start reconnecting."""
         st = self.source.stats
         for k, v in (("captured", st.captured), ("source_dropped", st.dropped),
-                     ("source_failures", st.failures)):
+                     ("source_failures", st.failures), ("source_limited", st.limited),
+                     ("source_skipped", st.skipped)):
             self.totals[k] += v
         self.source.join_timeout_s = min(self.source.join_timeout_s, CLOSE_JOIN_S)
         self.source.close()
@@ -195,6 +194,8 @@ class CaptureWorker(Worker):
             c["captured"] += st.captured
             c["source_dropped"] += st.dropped
             c["source_failures"] += st.failures
+            c["source_limited"] += st.limited
+            c["source_skipped"] += st.skipped
         return c
 
     def close(self) -> None:

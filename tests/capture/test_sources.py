@@ -401,3 +401,65 @@ def test_webrtc_rejects_audio_tracks() -> None:
 
     with pytest.raises(ValueError, match="video track"):
         WebRTCTrackSource(Audio())
+
+
+def _take_all(src, seconds: float) -> list:  # noqa: ANN001
+    out = []
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        f = src.read_latest(timeout=0.05)
+        if f is not None:
+            out.append(f)
+    return out
+
+
+def test_rate_cap_leaves_out_a_fast_cameras_extra_frames() -> None:
+    """A camera at ~100 fps capped at 25 delivers about 25 fps; the others are read (a device
+    must be drained) and counted as limited, none reaches the consumer."""
+    cap = FakeCapture(delay_s=0.01)
+    src = OpenCVCameraSource(0, capture_factory=lambda i: cap)
+    src.max_fps = 25.0
+    with src:
+        frames = _take_all(src, 0.6)
+    gaps = np.diff([f.capture_ns for f in frames]) / 1e9
+    assert 8 <= len(frames) <= 20, len(frames)
+    assert gaps.min() >= 0.8 / 25 - 1e-3
+    assert src.stats.limited >= len(frames) and src.stats.skipped == 0
+    assert src.stats.captured >= src.stats.limited + len(frames)
+
+
+def test_rate_cap_skips_synthetic_frames_unrendered() -> None:
+    """The synthetic scene at 60 fps capped at 30: every other frame, never rendered, and the
+    frame ids keep the scene's numbering (frame i is at i / fps)."""
+    scene = SyntheticScene("box1", width=160, height=120, fps=60)
+    rendered: list[int] = []
+    real = scene.render_grab
+
+    def render_grab(i: int):  # noqa: ANN202
+        rendered.append(i)
+        return real(i)
+
+    scene.render_grab = render_grab  # type: ignore[method-assign]
+    src = SyntheticSource(scene, realtime=True, max_fps=30.0)
+    with src:
+        frames = _take_all(src, 0.5)
+    ids = [f.frame_id for f in frames]
+    assert len(ids) >= 8 and set(np.diff(ids)) == {2}, ids
+    assert all(f.meta["t_s"] == pytest.approx(f.frame_id / 60) for f in frames)
+    assert len(rendered) <= len(ids) + 1  # only the delivered frames were drawn
+    assert src.stats.skipped == src.stats.limited >= len(ids) - 1
+
+
+def test_rate_cap_keeps_a_camera_at_the_cap_whole_and_is_off_when_lossless() -> None:
+    """A 30 fps source capped at 30 loses nothing (the cap allows 0.8 of its interval), and
+    lossless (offline) mode ignores the cap."""
+    scene = SyntheticScene("box1", width=160, height=120, fps=30)
+    src = SyntheticSource(scene, realtime=True, max_fps=30.0)
+    with src:
+        frames = _take_all(src, 0.5)
+    assert src.stats.limited == 0 and set(np.diff([f.frame_id for f in frames])) == {1}
+    src = SyntheticSource(SyntheticScene("box1", width=160, height=120), realtime=False,
+                          n_frames=5, max_fps=1.0)
+    with src:
+        ids = [src.read_latest(timeout=1.0).frame_id for _ in range(5)]
+    assert ids == [0, 1, 2, 3, 4] and src.stats.limited == 0

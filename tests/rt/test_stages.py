@@ -73,6 +73,32 @@ def test_capture_stage_sends_frames_with_depth_in_mm(scene) -> None:
     assert ids == [3, 4]
 
 
+def test_capture_stage_rate_cap_leaves_frames_out_at_the_source() -> None:
+    """max_fps: a 60 fps scene capped at 30 publishes every other frame and counts the rest
+    as source_limited (not rendered: source_skipped); the standard graph caps at 30 unless
+    --capture-max-fps says otherwise."""
+    import time
+
+    from rt.graph import CAPTURE_MAX_FPS, standard_stages
+
+    w = open_worker(CaptureWorker(source="synthetic", preset="box1", width=160, height=120,
+                                  fps=60, max_fps=30, realtime=True), "capture", offline=False)
+    got = []
+    deadline = time.monotonic() + 0.6
+    while time.monotonic() < deadline:
+        got += [m for _, m in w.produce(0.05)]
+    c = w.counters()
+    w.close()
+    assert len(got) >= 8 and set(np.diff([m.frame_id for m in got])) == {2}
+    assert c["source_limited"] == c["source_skipped"] >= len(got) - 1
+    stage = standard_stages({"source": "synthetic"}, camera=None, part_names=["a"],
+                            generator=False)[0]
+    assert stage.params["max_fps"] == CAPTURE_MAX_FPS == 30
+    off = standard_stages({"source": "synthetic"}, camera=None, part_names=["a"],
+                          generator=False, max_fps=0)[0]
+    assert off.params["max_fps"] == 0
+
+
 def test_depth_goes_to_mm_and_back_with_unknown_pixels_as_zero() -> None:
     from rt.stages.convert import depth_m_to_mm, depth_mm_to_m
 
