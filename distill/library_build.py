@@ -32,10 +32,12 @@ from models.motion_library import (
 from models.motion_repr import WindowFrame
 from models.skeleton import CANONICAL
 
-#: The groupings served, one per box count: ``dancingbox eval``'s 1, 2, 4 and 6 boxes
-#: (``core_arms_legs`` holds the same set of boxes as ``banana``; 3, 5, 7 and 8 boxes fall back
-#: to sampling from noise). Each costs ~3 MB in the file.
-SERVED = ("whole", "upper_lower", "banana", "puppet")
+#: The groupings served: ``dancingbox eval``'s 1, 2, 4 and 6 boxes, and both 3-box groupings
+#: in one index (matched as a set, a 3-part puppet finds whichever it is: a body and two arms,
+#: or an upper body and two legs). ``core_arms_legs`` holds the same set of boxes as
+#: ``banana``; 5 boxes are matched into the 6-box index (models.motion_library.INJECT); 7 and
+#: 8 fall back to the denoiser. Each grouping costs ~3 MB in the file.
+SERVED = ("whole", "upper_lower", "body_arms", "upper_legs", "banana", "puppet")
 
 
 def build_arrays(clips: Sequence[tuple[np.ndarray, np.ndarray]], window: int = 40,
@@ -76,10 +78,15 @@ def build_arrays(clips: Sequence[tuple[np.ndarray, np.ndarray]], window: int = 4
     clip_start = np.array(starts, np.int64)
     out = {**quantize_quats(np.concatenate(quats), clip_start), "root": np.concatenate(roots),
            "clip_start": clip_start, "meta": np.array([window, every])}
-    for g in groupings:
+    for g in groupings:  # groupings of one box count share its index: samples one after
+        # the other, each entry's sample index moved on by the samples before its grouping's
         k = len(GROUPINGS[g])
-        out[f"samples_{k}"] = np.concatenate(samples[g])
-        out[f"entries_{k}"] = np.array(entries[g], np.float64)
+        s_g, e_g = np.concatenate(samples[g]), np.array(entries[g], np.float64)
+        if f"samples_{k}" in out:
+            e_g[:, 1] += len(out[f"samples_{k}"])
+            s_g = np.concatenate([out[f"samples_{k}"], s_g])
+            e_g = np.concatenate([out[f"entries_{k}"], e_g])
+        out[f"samples_{k}"], out[f"entries_{k}"] = s_g, e_g
     return out
 
 

@@ -57,6 +57,7 @@ class _Playing:
     frame: WindowFrame  # the window frame of the search
     turned: bool = False  # matched with the query turned by pi
     age: int = 0  # windows since the search
+    entry: int = 0  # the entry the search found (its grouping's block holds the continuations)
 
 
 class LibraryPlayer:
@@ -144,7 +145,7 @@ class LibraryPlayer:
 
         def place(f: tuple[int, bool, float]) -> _Playing:
             last, turn, shift = lib.alignment(f[0], f[1], k, query, mask)
-            return _Playing(last, k, turn, shift, frame, f[1])
+            return _Playing(last, k, turn, shift, frame, f[1], entry=f[0])
 
         best = place(found[0])
         if p is None:
@@ -194,7 +195,7 @@ class LibraryPlayer:
         on = self._plays_on(p, k, step)
         lasts = self._plays_on(p, k, step + self.search_every)  # to its next search
         due = not lasts or (p.age + step >= self.search_every
-                            and lib.entry_ending(p.last + step, k) is not None)
+                            and lib.entry_ending(p.last + step, k, p.entry) is not None)
         self._since += step
         if on and not due:
             p.last, p.age = p.last + step, p.age + step
@@ -215,7 +216,7 @@ class LibraryPlayer:
                 return None
             q, mask, _ = lib.query(local, valid, slots)
             new, cost = self._pick(found, p, k, q, mask, search, step if on else 0)
-            cont = lib.entry_ending(p.last + step, k) if lasts else None
+            cont = lib.entry_ending(p.last + step, k, p.entry) if lasts else None
             if cont is not None and lib.entry_cost(
                     cont, self._facing(p, cont, search, short), q, k, mask) <= (
                     self.keep * cost):

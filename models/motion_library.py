@@ -53,8 +53,9 @@ MIN_SPREAD_M = 0.1  # rms ground-plane spread of box centres a placement may tur
 #: Box counts without an index of their own matched into a bigger one's slots (one left free).
 #: Measured (session 8, dancingbox eval, 96 val windows, runtime settings): 5 boxes (head and
 #: torso in one, four limbs) in the 6-box index 3.9 cm MPJPE / 99.8 % coverage against the
-#: denoiser's 9.5 / 97.8; 3 boxes (body, two arms) in the 4-box index 16.5 / 90.7 against
-#: 9.8 / 95.2 -- a body box is like none of that index's boxes -- so 3 stays with the denoiser.
+#: denoiser's 9.5 / 97.8. 3 boxes (body, two arms) in the 4-box index measured 16.5 / 90.7
+#: against the denoiser's 9.8 / 95.2 -- a body box is like none of that index's boxes -- so
+#: 3 boxes got an index of their own (both 3-box groupings: 4.3 / 99.2).
 INJECT = {5: 6}
 
 
@@ -205,6 +206,7 @@ class _Index:
     ahead: np.ndarray  # (E,) frames its clip goes on for after the entry's last frame
     centres: np.ndarray  # (K, E, F * 3) the box centres of ``fine``, slot-major (contiguous)
     centres_sq: np.ndarray  # (K, E, F) their squared norms per sampled frame
+    blocks: np.ndarray  # first entry of each grouping's block (entries in frame order in each)
 
 
 def motion_path(index_path: str | Path) -> Path:
@@ -297,9 +299,11 @@ class MotionLibrary:
         ends = self.clip_start[np.searchsorted(self.clip_start, last, side="right")]
         centres = np.ascontiguousarray(
             fine.reshape(len(fine), k, -1, 9)[..., :3].reshape(len(fine), k, -1).swapaxes(0, 1))
+        # a new grouping's block starts where the entries' last frames go back
+        blocks = np.concatenate([[0], np.flatnonzero(np.diff(last) <= 0) + 1])
         return _Index(coarse, (coarse**2).sum(1), fine, last, shift, yaw, fine_sq,
                       ends - 1 - last, centres,
-                      (centres.reshape(k, len(fine), -1, 3) ** 2).sum(-1))
+                      (centres.reshape(k, len(fine), -1, 3) ** 2).sum(-1), blocks)
 
     def served(self, valid: np.ndarray, slots: int | None = None) -> int | None:
         """The box count of the index that serves a window's valid (T, K): the number of
@@ -461,11 +465,16 @@ class MotionLibrary:
         (the recent index's: at its last frame)."""
         return float(self._index_of(k, recent).yaw[entry])
 
-    def entry_ending(self, last: int, k: int) -> int | None:
-        """The entry of the ``k``-box index that ends on library frame ``last``, if any."""
-        ends = self._index_of(k).last
-        i = int(np.searchsorted(ends, last))
-        return i if i < len(ends) and ends[i] == last else None
+    def entry_ending(self, last: int, k: int, like: int = 0) -> int | None:
+        """The entry of the ``k``-box index that ends on library frame ``last``, if any, among
+        the entries of entry ``like``'s grouping (an index may hold several groupings of its
+        box count, one block of entries each, in frame order)."""
+        idx = self._index_of(k)
+        b = int(np.searchsorted(idx.blocks, like, side="right")) - 1
+        lo, hi = int(idx.blocks[b]), int(idx.blocks[b + 1]) if b + 1 < len(idx.blocks) else len(
+            idx.last)
+        i = lo + int(np.searchsorted(idx.last[lo:hi], last))
+        return i if i < hi and idx.last[i] == last else None
 
     def entry_cost(self, entry: int, turned: bool, query: np.ndarray, k: int,
                    mask: np.ndarray | None = None) -> float:

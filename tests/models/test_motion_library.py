@@ -80,14 +80,37 @@ def test_a_library_window_is_found_again_anywhere_in_any_slot_order(
 
 def test_windows_it_cannot_serve_fall_back(library_arrays: dict[str, np.ndarray]) -> None:
     lib = _library(library_arrays)
-    assert lib.box_counts == (1, 2, 4, 6)
+    assert lib.box_counts == (1, 2, 3, 4, 6)
     boxes, _ = _world_boxes(1, 60, 0.0, np.zeros(3))
     valid = np.ones(boxes.shape[:2], bool)
     assert lib.start(boxes[:30], valid[:30]) is None  # shorter than the library's windows
     valid[10, 2] = False  # a box missing in one frame is left out: 5 boxes, none served
     assert lib.start(boxes, valid) is None
     assert lib.start(boxes[:, :4], np.ones((40, 4), bool)) is not None  # any 4 boxes match
-    assert lib.serving(3) is None and lib.serving(7) is None and lib.serving(4) == 4
+    assert lib.serving(7) is None and lib.serving(4) == 4 and lib.serving(3) == 3
+
+
+@pytest.mark.parametrize("grouping", ["body_arms", "upper_legs"])
+def test_both_three_box_groupings_share_one_index(
+        library_arrays: dict[str, np.ndarray], grouping: str) -> None:
+    """The 3-box index holds both 3-box groupings, one block of entries each: a window of
+    either is found again in its own block, and its clip plays on within that block."""
+    lib = _library(library_arrays)
+    boxes, gt = _world_boxes(1, 70, -0.7, np.array([0.5, 0.0, 0.5]), grouping=grouping)
+    boxes = boxes[:, [2, 0, 1]]
+    valid = np.ones(boxes.shape[:2], bool)
+    wf = WindowFrame.from_boxes(boxes, valid, heading=True)
+    entry, turned, cost = lib.match(wf.corners_to_window(boxes, valid), valid)[0]
+    idx = lib._index_of(3)
+    assert len(idx.blocks) == 2 and cost < 1e-3
+    block = int(entry >= idx.blocks[1])
+    assert block == ["body_arms", "upper_legs"].index(grouping)
+    assert idx.last[entry] == lib.clip_start[1] + 70
+    nxt = lib.entry_ending(idx.last[entry] + 5, 3, like=entry)
+    assert nxt == entry + 1 and lib.entry_ending(idx.last[entry] + 2, 3, like=entry) is None
+    feats = lib.start(wf.corners_to_window(boxes, valid), valid)
+    pos = wf.points_to_world(features_to_positions(feats))
+    assert np.abs(pos - gt).max() < 0.02
 
 
 @pytest.mark.parametrize("perm", [[0, 1, 2, 3, 4], [3, 0, 4, 2, 1]])
