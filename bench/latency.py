@@ -24,7 +24,11 @@ frame 0 to place the clicks). It writes the JSON report (``--json``, default
 
 ``--overload`` feeds the synthetic scene at 60 fps and 1280x720, faster than the graph can
 process: latency must stay bounded (newest-wins inputs drop the backlog) and the drops are
-counted. ``--provider`` picks onnxruntime's execution provider for the generator (auto: CUDA
+counted. The live graph sheds that load at its entrance: the capture stage passes on at most
+30 frames a second (``--capture-max-fps``; the frames it leaves out are ``source_limited``
+drops, and the synthetic scene does not render them; ``--capture-max-fps 0`` feeds all 60 as
+before) and the track stage tracks the frames downscaled to 640 px (``--track-max-side``).
+``--provider`` picks onnxruntime's execution provider for the generator (auto: CUDA
 when available) and the report names it.
 
 Examples::
@@ -70,7 +74,8 @@ def add_arguments(p: argparse.ArgumentParser, *, overload: bool = True) -> None:
     if overload:
         p.add_argument("--overload", action="store_true",
                        help="synthetic source at 60 fps, 1280x720: faster than the graph "
-                       "processes")
+                       "processes (the capture stage passes on 30 of its frames a second "
+                       "unless --capture-max-fps says otherwise)")
         p.add_argument("--side-by-side", action="store_true",
                        help="the normal run and then the --overload run, each --seconds, in "
                        "this one command: both reports and the overload/normal ratio of the "

@@ -37,6 +37,12 @@ def _headline(r: dict[str, Any]) -> dict[str, Any]:
     return r.get(f"glass_to_{r['headline']}_ms") or {}
 
 
+def _capped(drops: dict[str, Any]) -> str:
+    """' (+N capped)' for the frames the capture stage's rate cap left out, or ''."""
+    n = drops.get("capture", {}).get("source_limited", 0)
+    return f" (+{n} capped)" if n else ""
+
+
 def latency_table(runs: list[dict[str, Any]]) -> list[str]:
     rows = ["| run | source | input fps | output fps | glass-to-output p50 / p95 / p99 / max "
             "ms (n) | glass-to-boxes p50 / p95 ms | frames dropped: track / source / generator "
@@ -53,7 +59,7 @@ def latency_table(runs: list[dict[str, Any]]) -> list[str]:
             f"{_f(s.get('p99'))} / {_f(s.get('max'))} ({s.get('n', 0)}) | "
             f"{_f(b.get('p50'))} / {_f(b.get('p95'))} | "
             f"{d.get('track', {}).get('dropped', 0)} / "
-            f"{d.get('capture', {}).get('source_dropped', 0)} / "
+            f"{d.get('capture', {}).get('source_dropped', 0)}{_capped(d)} / "
             f"{d.get('generator', {}).get('dropped_stale', 0)} | "
             f"{_f(r.get('processes', {}).get('capture', {}).get('cpu_percent'))} | "
             f"{'x' + _f(ratio, 2) if ratio else '-'} |")
@@ -139,7 +145,9 @@ def write_results(path: Path, out: Path, runs: list[dict[str, Any]],
           f"Each run measures {ctx['seconds']:g} s from the graph's first output (start-up "
           "apart); glass-to-output is from the source's capture stamp to the supervisor "
           "receiving the skeleton frame (see rt/latency.py). Drops: frames the track stage "
-          "skipped (newest wins), frames the source rendered but nobody read, box frames the "
+          "skipped (newest wins), frames the source rendered but nobody read (in brackets: "
+          "frames the capture stage's 30 fps rate cap left out, `--capture-max-fps`, which "
+          "the synthetic scene does not render), box frames the "
           "generator refused after waiting more than 250 ms in its own queue (counted from "
           "the track stage's publication, not from the glass: a late frame from a slow track "
           "stage is still generated, so glass-to-skeleton is not censored by its age; when "

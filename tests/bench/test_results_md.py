@@ -63,3 +63,13 @@ def test_results_markdown_and_comparison_figure(tmp_path: Path) -> None:
     assert "Not measured in this run: skipped (test)." in md
     assert "dancingbox bench latency --label normal    # 35 s, exit 0" in md
     assert "| RTX 4090 | 10 s | 160 s | 16 |" in md
+
+
+def test_latency_table_names_the_frames_the_rate_cap_left_out(tmp_path: Path) -> None:
+    from bench.results_md import latency_table
+
+    run = _latency("overload", 100.0, tmp_path / "o.png")
+    run["drops"]["capture"] = {"source_dropped": 2, "source_limited": 600}
+    row = latency_table([run])[-1]
+    assert "| 7 / 2 (+600 capped) / 0 |" in row
+    assert "(+" not in latency_table([_latency("normal", 100.0, tmp_path / "n.png")])[-1]
