@@ -408,13 +408,16 @@ def test_generator_never_publishes_a_nonfinite_window(generator, caplog) -> None
         return np.full_like(x0, np.nan) if broken["on"] else x0
 
     gen.den = den
-    pushed = [gen.push(i, i, box_frame(i).corners, np.ones(1, bool)) for i in range(3)]
+    # 7 boxes: a count the motion library does not serve, so every window is the denoiser's
+    # (the library serves 1-6 boxes from the stream's first frame)
+    k = 7
+    pushed = [gen.push(i, i, box_frame(i, k=k).corners, np.ones(k, bool)) for i in range(3)]
     broken["on"] = True
-    assert gen.push(3, 3, box_frame(3).corners, np.ones(1, bool)) == []
+    assert gen.push(3, 3, box_frame(3, k=k).corners, np.ones(k, bool)) == []
     assert gen.dropped_frames == 1 and len(gen.published) == 0  # history restarted
     assert "a window came out non-finite" in caplog.text
     broken["on"] = False
-    again = gen.push(4, 4, box_frame(4).corners, np.ones(1, bool))
+    again = gen.push(4, 4, box_frame(4, k=k).corners, np.ones(k, bool))
     assert [len(p) for p in pushed] == [1, 1, 1] and len(again) == 1
     assert np.isfinite(again[0].positions).all() and again[0].frame_id == 4
 
