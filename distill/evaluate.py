@@ -53,7 +53,7 @@ from models.motion_repr import (
 from models.skeleton import CANONICAL, REST_PELVIS_HEIGHT
 
 BOX_SETS = {1: "whole", 2: "upper_lower", 3: "body_arms", 4: "banana", 5: "core_limbs",
-            6: "puppet"}
+            6: "puppet", 7: "split_arms7", 8: "split_arms8"}
 KEYS = ("coverage", "center_dist_m", "mpjpe_m", "foot_skate", "foot_skate_gt", "jitter",
         "jitter_gt")
 
