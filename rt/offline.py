@@ -332,7 +332,10 @@ def _chain_child(endpoint: str, source: FrameSource, clicks: list[Click],
     watch_parent(parent_pid)
     ctx = zmq.Context(io_threads=1)
     push = ctx.socket(zmq.PUSH)
-    push.linger = 10_000  # the end message must arrive
+    # every message must arrive, however long the parent takes to start reading (it loads the
+    # generator first: seconds with the motion library's indexes); the child still ends when
+    # the parent does (watch_parent), so waiting for ever cannot leave it behind
+    push.linger = -1
     push.sndhwm = PARALLEL_AHEAD
     push.connect(endpoint)
 
