@@ -28,7 +28,6 @@ FADE = 10  # frames over which a switch's offset decays (inertialization, 0.5 s 
 CANDIDATES = 8  # matches a search weighs when it keeps the facing (both facings, cheapest first)
 MAX_TURN = np.pi / 2  # a switch keeps the figure facing within this of where it faced
 FLIP_GAIN = 3.0  # unless a match facing elsewhere is this many times cheaper (1000: the same)
-MIN_FRAMES = 1  # a stream's first window the library serves (shorter: the denoiser)
 
 
 def inertial_offset(x0: np.ndarray, v0: np.ndarray, a0: np.ndarray, t: np.ndarray,
@@ -55,7 +54,6 @@ class _Playing:
     turn: np.ndarray  # library -> search window frame: turn @ (p - shift)
     shift: np.ndarray
     frame: WindowFrame  # the window frame of the search
-    turned: bool = False  # matched with the query turned by pi
     age: int = 0  # windows since the search
     entry: int = 0  # the entry the search found (its grouping's block holds the continuations)
 
@@ -72,9 +70,8 @@ class LibraryPlayer:
     match each frame."""
 
     def __init__(self, library: MotionLibrary, search_every: int = 5, keep: float = KEEP,
-                 fade: int = FADE, min_frames: int = MIN_FRAMES) -> None:
+                 fade: int = FADE) -> None:
         self.library, self.search_every, self.keep, self.fade = library, search_every, keep, fade
-        self.min_frames = min_frames
         self.searches = self.switches = 0
         self._playing: _Playing | None = None
         # the last switch's offset (x0, v0, a0: (139,) world features) and frames since it
@@ -145,7 +142,7 @@ class LibraryPlayer:
 
         def place(f: tuple[int, bool, float]) -> _Playing:
             last, turn, shift = lib.alignment(f[0], f[1], k, query, mask)
-            return _Playing(last, k, turn, shift, frame, f[1], entry=f[0])
+            return _Playing(last, k, turn, shift, frame, entry=f[0])
 
         best = place(found[0])
         if p is None:
@@ -163,7 +160,7 @@ class LibraryPlayer:
         """Whether the playing placement shows library entry ``entry`` (of ``p``'s box count;
         the recent index's when ``recent``) turned by pi against a query in ``frame``: the
         ``turned`` its continuation is costed with (a heading is known up to pi, so the
-        search's own flag goes stale as the window frames move on)."""
+        search's own ``turned`` goes stale as the window frames move on)."""
         r = (frame.window_from_world @ p.frame.window_from_world.T @ p.turn
              @ yaw_matrix(self.library.entry_yaw(entry, p.k, recent)))
         return bool(abs(np.arctan2(r[0, 2], r[0, 0])) > np.pi / 2)
@@ -179,7 +176,7 @@ class LibraryPlayer:
         last ``window`` frames, the frames before them holding the first one's pose, and a
         stream's first windows, shorter than the library's, are matched by the library's
         ``recent`` index (every sample back from their last frame, in the frame the boxes give
-        there: :func:`models.motion_library.recent_frame`) from ``min_frames`` frames on.
+        there: :func:`models.motion_library.recent_frame`) from their first frame on.
         (Serving them from the full index, as if the frames before had no boxes, cost bench
         streaming 0.9 cm MPJPE: its descriptors are in the frame of a library window's first
         frame, which a short window does not have.)"""
@@ -189,7 +186,7 @@ class LibraryPlayer:
             corners, valid = corners[-lib.window:], valid[-lib.window:]
         short = len(corners) < lib.window
         k = lib.served(valid, slots)
-        if k is None or (short and len(corners) < self.min_frames):
+        if k is None:
             self.reset()
             return None
         on = self._plays_on(p, k, step)

@@ -39,7 +39,7 @@ def test_a_switch_keeps_the_figure_facing_where_it_faced() -> None:
     frame, k = WindowFrame.from_boxes(b, np.ones(b.shape[:2], bool), True), 6
     entry = lib.entry_ending(lib.clip_start[1] + 70, 6)
     last, turn, shift = lib.alignment(entry, False, k)  # placed by the window frames alone
-    playing = _Playing(last, k, turn, shift, frame, False)
+    playing = _Playing(last, k, turn, shift, frame)
     faced = player._yaw(playing)
 
     def place(found):  # noqa: ANN001, ANN202 - placed without the fit (which could turn a
