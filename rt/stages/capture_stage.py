@@ -15,6 +15,22 @@ frames its 20 fps box grid needs (two in three at 30 fps), so of a 60 fps stream
 in six would reach it only to be dropped, while their conversion and copies take CPU from
 the stages on the way to the skeleton. The synthetic scene does not even render a frame the
 cap leaves out.
+
+The source's reader thread keeps only the newest frame (read-latest); frames it dropped
+before this stage took them are reported as ``source_dropped``. ``capture_ns`` is the
+source's stamp, taken right after the read, and is never changed downstream. A restarted
+capture stage continues the frame numbering (its snapshot holds the next ``frame_id``), so
+frame ids stay unique within a run.
+
+A camera (a ``live`` source) that is missing at start, fails (its failure cap), or delivers
+nothing for ``stall_s`` (a hung driver) is closed and reopened with back-off: ``retry_s``
+doubling up to ``retry_max_s``, forever, while the stage keeps running (controls, reports).
+Each failure reason is logged when it changes and at most every :data:`LOG_EVERY_S`
+otherwise; counters ``source_retries`` (open attempts), ``source_reconnects`` (successful
+reopens) and ``source_down`` (1 while it is away); frame numbering continues after a
+reconnect. A finite source (file, folder) that cannot be opened or ends -- normally, or
+because the rest of the file is undecodable -- is not retried: the reason is logged once and
+the stage reports ``ended``.
 """
 
 from __future__ import annotations
